@@ -1,0 +1,49 @@
+"""SPH kernels as Taichi functions, each normalised for its own dimension (Mueller et al. 2003).
+
+The constants come in as compile-time arguments so one source serves 2D and 3D; the NumPy twins
+used for normalisation and tests live in model.py.
+"""
+
+import taichi as ti
+
+
+@ti.func
+def poly6(r_sq: ti.f32, h: ti.template(), norm: ti.template()) -> ti.f32:
+    """W_poly6 (Macklin & Mueller eq. 2 uses it for density): K (h^2 - r^2)^3 for r < h."""
+    w = 0.0
+    if r_sq < h * h:
+        q = h * h - r_sq
+        w = norm * q * q * q
+    return w
+
+
+@ti.func
+def spiky_gradient(r, h: ti.template(), norm: ti.template()):
+    """grad W_spiky (eq. 8 uses it for grad C): -K (h - |r|)^2 r/|r| for 0 < |r| < h.
+
+    Zero for coincident particles, which have no direction; the solver gives those one.
+    """
+    g = ti.zero(r)
+    r_len = r.norm()
+    if r_len < h and r_len > 0.0:
+        q = h - r_len
+        g = -norm * q * q / r_len * r
+    return g
+
+
+@ti.func
+def hash_u32(x: ti.u32) -> ti.u32:
+    """A 32-bit integer finaliser (lowbias32): counter-based randomness, no state."""
+    x ^= x >> 16
+    x *= ti.u32(0x7FEB352D)
+    x ^= x >> 15
+    x *= ti.u32(0x846CA68B)
+    x ^= x >> 16
+    return x
+
+
+@ti.func
+def hash_unit(seed: ti.u32, a: ti.u32, b: ti.u32, c: ti.u32) -> ti.f32:
+    """Uniform in [0, 1) from (seed, a, b, c), e.g. (seed, particle id, step, axis)."""
+    x = hash_u32(seed ^ hash_u32(a ^ hash_u32(b ^ hash_u32(c))))
+    return ti.cast(x >> 8, ti.f32) * (1.0 / 16777216.0)

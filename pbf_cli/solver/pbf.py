@@ -1,0 +1,390 @@
+"""Position Based Fluids (Macklin & Mueller 2013), one dimension-generic Taichi solver.
+
+`step()` reads as Algorithm 1 of the paper. Optional terms (s_corr, XSPH, vorticity, the error
+target) are compile-time switches (`ti.static`), so a scene that does not ask for them does not
+pay for them. The physics layer never prints or writes files.
+
+Choices that differ from the paper, and why:
+- C_i = max(rho_i/rho0 - 1, 0) (unilateral, as in SPlisHSPlasH): a free surface is under-dense,
+  and pulling it together is what makes the paper's s_corr necessary.
+- epsilon is `relaxation` x the rest sum_k |grad C|^2: plain Jacobi PBF is unstable (largest
+  eigenvalue of D^-1 J J^T at rest ~2.1 in 2D, ~2.8 in 3D), and a relative epsilon is scale-free.
+- Walls contribute the density of the mirrored lattice beyond them (model.wall_tables), so
+  particles do not stack on the floor, and their gradient pushes particles off the wall.
+- Particles are reordered by cell every substep (better locality, fixed neighbour order).
+"""
+
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from .grid import NeighbourGrid
+from .kernels import hash_unit, poly6, spiky_gradient
+from .model import WALL_TABLE_SIZE, Model, neighbour_capacity, poly6_norm, spiky_grad_norm
+
+
+@dataclass(frozen=True)
+class Terms:
+    """The optional physics a scene switches on; None = compiled out."""
+
+    tensile_k: float | None = None
+    tensile_n: int = 4
+    tensile_dq: float = 0.2
+    viscosity_c: float | None = None
+    vorticity_epsilon: float | None = None
+    track_error: bool = False  # accumulate mean compression each iteration (error target)
+
+
+@ti.data_oriented
+class PBFSolver:
+    def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
+                 seed: int = 0, boundary_jitter: float = 0.0):
+        dim = model.dim
+        self.model, self.dim, self.n, self.terms = model, dim, n, terms
+        self.h, self.spacing = float(model.h), float(model.spacing)
+        self.rest_volume = float(model.rest_volume)
+        self.epsilon = float(model.epsilon)
+        self.poly6_norm = float(poly6_norm(dim, model.h))
+        self.spiky_norm = float(spiky_grad_norm(dim, model.h))
+        self.self_density = self.rest_volume * self.poly6_norm * self.h**6  # V0 W(0)
+        self.gravity = [float(g) for g in gravity]
+        self.seed = int(seed) & 0xFFFFFFFF
+        self.jitter = float(boundary_jitter) * self.spacing
+        self.wall_layers = max(int(math.ceil(model.h / model.spacing - 0.5)), 1)
+        self.use_tensile = terms.tensile_k is not None
+        if self.use_tensile:
+            r_sq = (terms.tensile_dq * model.h) ** 2
+            self.tensile_ref = float(self.poly6_norm * (model.h**2 - r_sq) ** 3)
+
+        vec = ti.types.vector(dim, ti.f32)
+        self.positions = ti.Vector.field(dim, ti.f32, n)
+        self.predicted = ti.Vector.field(dim, ti.f32, n)
+        self.velocities = ti.Vector.field(dim, ti.f32, n)
+        self.deltas = ti.Vector.field(dim, ti.f32, n)
+        self.scratch = ti.Vector.field(dim, ti.f32, n)
+        self.ids = ti.field(ti.i32, n)
+        self.scratch_ids = ti.field(ti.i32, n)
+        self.lambdas = ti.field(ti.f32, n)
+        self.density_ratio = ti.field(ti.f32, n)
+        self.box_lo = ti.field(vec, ())
+        self.box_hi = ti.field(vec, ())
+        self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
+        self.wall_table = ti.field(ti.f32, (2 * dim, WALL_TABLE_SIZE))
+        self.wall_table.from_numpy(np.concatenate([model.wall_density, model.wall_gradient])
+                                   .astype(np.float32))
+        if terms.vorticity_epsilon is not None:
+            self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
+        self.grid = NeighbourGrid(dim, n, model.h, domain_min,
+                                  [b - a for a, b in zip(domain_min, domain_max)],
+                                  capacity=neighbour_capacity(model.rest_neighbours))
+        self.set_walls(domain_min, domain_max)
+        self.tick = 0  # substeps taken: the counter the boundary jitter hashes
+
+    # ------------------------------------------------------------------ state in and out
+    def set_state(self, positions: np.ndarray, velocities: np.ndarray, ids: np.ndarray | None = None):
+        self.positions.from_numpy(np.ascontiguousarray(positions, dtype=np.float32))
+        self.velocities.from_numpy(np.ascontiguousarray(velocities, dtype=np.float32))
+        if ids is None:
+            ids = np.arange(self.n, dtype=np.int32)
+        self.ids.from_numpy(np.ascontiguousarray(ids, dtype=np.int32))
+
+    def set_walls(self, lo, hi) -> None:
+        self.box_lo[None] = [float(x) for x in lo]
+        self.box_hi[None] = [float(x) for x in hi]
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Positions, velocities and density ratios in particle-id order (float32)."""
+        ids = self.ids.to_numpy()
+        out = {}
+        for name, f in (("positions", self.positions), ("velocities", self.velocities),
+                        ("density_ratio", self.density_ratio)):
+            a = f.to_numpy()
+            b = np.empty_like(a)
+            b[ids] = a
+            out[name] = b
+        return out
+
+    # ------------------------------------------------------------------ the algorithm
+    def step(self, dt: float, iterations: int, max_error: float | None = None,
+             min_iterations: int = 1) -> tuple[int, float]:
+        """One substep of Algorithm 1. Returns (iterations used, last mean compression or -1)."""
+        self.predict_positions(dt, self.tick)
+        self.grid.build(self.predicted, self.reorder_particles)
+        nbrs = self.grid.neighbours
+        used, error = 0, -1.0
+        for it in range(iterations):
+            self.compression_sum[None] = 0
+            self.compute_lambdas(nbrs)
+            used = it + 1
+            if max_error is not None:
+                error = self.compression_sum[None] * 1e-9 / self.n
+                if used > min_iterations and error <= max_error:
+                    break
+            self.compute_position_deltas(nbrs)
+            self.apply_position_deltas(self.tick * 65536 + it + 1)
+        self.update_velocities(dt)
+        if self.terms.vorticity_epsilon is not None:
+            self.compute_vorticity(nbrs)
+            self.apply_vorticity_confinement(nbrs, dt)
+        if self.terms.viscosity_c is not None:
+            self.apply_xsph_viscosity(nbrs)
+        self.commit_positions()
+        self.tick += 1
+        return used, error
+
+    def measure_density(self) -> None:
+        """Density ratio of the committed positions (for output and metrics)."""
+        self.compute_densities(self.grid.neighbours)
+
+    # ------------------------------------------------------------------ maths (ti.func)
+    @ti.func
+    def tie_direction(self, i, j):
+        """A unit vector, antisymmetric in (i, j), for exactly coincident particles."""
+        lo, hi = ti.min(self.ids[i], self.ids[j]), ti.max(self.ids[i], self.ids[j])
+        d = ti.Vector.zero(ti.f32, self.dim)
+        for a in ti.static(range(self.dim)):
+            d[a] = hash_unit(ti.u32(self.seed), ti.u32(lo), ti.u32(hi), ti.u32(a)) - 0.5
+        d = d / ti.max(d.norm(), 1e-6)
+        if self.ids[i] > self.ids[j]:
+            d = -d
+        return d
+
+    @ti.func
+    def gradient(self, i, j, r):
+        """Spiky gradient of pair (i, j); coincident pairs get a hashed, antisymmetric direction."""
+        g = spiky_gradient(r, self.h, self.spiky_norm)
+        if r.norm_sqr() < (1e-6 * self.h) ** 2:
+            g = -self.spiky_norm * self.h * self.h * self.tie_direction(i, j)
+        return g
+
+    @ti.func
+    def wall_lookup(self, row, rho):
+        """Linear interpolation in a wall table (row c: density, dim + c: gradient)."""
+        u = ti.min(rho / self.h, 1.0) * (WALL_TABLE_SIZE - 1)
+        k = ti.min(ti.cast(u, ti.i32), WALL_TABLE_SIZE - 2)
+        f = u - k
+        return self.wall_table[row, k] * (1.0 - f) + self.wall_table[row, k + 1] * f
+
+    @ti.func
+    def wall_terms(self, x):
+        """Density and grad C of the mirrored lattice beyond the walls (inclusion-exclusion over
+        the walls within reach, so an edge or corner region is counted once)."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        dist = ti.Vector.zero(ti.f32, self.dim)
+        side = ti.Vector.zero(ti.f32, self.dim)
+        near = 0
+        for a in ti.static(range(self.dim)):
+            s_lo, s_hi = x[a] - lo[a], hi[a] - x[a]
+            dist[a] = ti.max(s_lo, 0.0)
+            side[a] = 1.0
+            if s_hi < s_lo:
+                dist[a] = ti.max(s_hi, 0.0)
+                side[a] = -1.0
+            if dist[a] + 0.5 * self.spacing < self.h:
+                near |= 1 << a
+        density = 0.0
+        grad = ti.Vector.zero(ti.f32, self.dim)
+        if near != 0:
+            layers = ti.static(self.wall_layers)
+            for mask in range(1, 1 << self.dim):
+                if mask & near == mask:
+                    bits, sign = 0, -1.0
+                    for a in ti.static(range(self.dim)):
+                        if (mask >> a) & 1:
+                            bits, sign = bits + 1, -sign
+                    for combo in range(layers**self.dim):
+                        offset = ti.Vector.zero(ti.f32, self.dim)
+                        rho_sq, valid, rest = 0.0, True, combo
+                        for a in ti.static(range(self.dim)):
+                            layer = rest % layers
+                            rest //= layers
+                            if (mask >> a) & 1:
+                                r_a = dist[a] + (0.5 + layer) * self.spacing
+                                offset[a] = side[a] * r_a
+                                rho_sq += r_a * r_a
+                            elif layer != 0:
+                                valid = False
+                        if valid and rho_sq < self.h * self.h:
+                            rho = ti.sqrt(rho_sq)
+                            c = self.dim - bits
+                            density += sign * self.wall_lookup(c, rho)
+                            grad -= sign * self.wall_lookup(self.dim + c, rho) * offset / rho
+        return self.rest_volume * density, self.rest_volume * grad
+
+    @ti.func
+    def project_into_box(self, x, pid, tick):
+        """Projects a position back inside the walls, jittered inward by a counter-based hash."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        for a in ti.static(range(self.dim)):
+            jitter = 0.0
+            if ti.static(self.jitter > 0.0):
+                jitter = self.jitter * hash_unit(ti.u32(self.seed), ti.u32(pid), ti.u32(tick),
+                                                 ti.u32(a))
+            if x[a] < lo[a]:
+                x[a] = lo[a] + jitter
+            if x[a] > hi[a]:
+                x[a] = hi[a] - jitter
+        return x
+
+    @ti.func
+    def tensile_correction(self, r_sq):
+        """s_corr = -k (W(r) / W(dq))^n (eq. 13)."""
+        ratio = poly6(r_sq, self.h, self.poly6_norm) / self.tensile_ref
+        return -self.terms.tensile_k * ratio ** ti.static(self.terms.tensile_n)
+
+    # ------------------------------------------------------------------ phases (ti.kernel)
+    @ti.kernel
+    def predict_positions(self, dt: ti.f32, tick: ti.i32):
+        g = ti.Vector(self.gravity)
+        for i in range(self.n):
+            self.velocities[i] += dt * g
+            x = self.positions[i] + dt * self.velocities[i]
+            self.predicted[i] = self.project_into_box(x, self.ids[i], tick * 65536)
+
+    def reorder_particles(self, order) -> None:
+        for f in (self.positions, self.predicted, self.velocities):
+            self.gather_vector(f, order)
+        self.gather_ids(order)
+
+    @ti.kernel
+    def gather_vector(self, f: ti.template(), order: ti.template()):
+        for k in range(self.n):
+            self.scratch[k] = f[order[k]]
+        for k in range(self.n):
+            f[k] = self.scratch[k]
+
+    @ti.kernel
+    def gather_ids(self, order: ti.template()):
+        for k in range(self.n):
+            self.scratch_ids[k] = self.ids[order[k]]
+        for k in range(self.n):
+            self.ids[k] = self.scratch_ids[k]
+
+    @ti.kernel
+    def compute_lambdas(self, nbrs: ti.template()):
+        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11)."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            xi = self.predicted[i]
+            density, grad_i = self.wall_terms(xi)
+            density += self.self_density
+            grad_sq = 0.0
+            for k in range(self.grid.neighbour_count[i]):
+                j = nbrs[i * capacity + k]
+                r = xi - self.predicted[j]
+                density += self.rest_volume * poly6(r.norm_sqr(), self.h, self.poly6_norm)
+                g = self.rest_volume * self.gradient(i, j, r)
+                grad_i += g
+                grad_sq += g.norm_sqr()
+            constraint = ti.max(density - 1.0, 0.0)
+            self.density_ratio[i] = density
+            self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
+            if ti.static(self.terms.track_error):
+                self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
+
+    @ti.kernel
+    def compute_position_deltas(self, nbrs: ti.template()):
+        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14)."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            xi, lambda_i = self.predicted[i], self.lambdas[i]
+            _, wall_grad = self.wall_terms(xi)
+            dp = lambda_i * wall_grad
+            for k in range(self.grid.neighbour_count[i]):
+                j = nbrs[i * capacity + k]
+                r = xi - self.predicted[j]
+                weight = lambda_i + self.lambdas[j]
+                if ti.static(self.use_tensile):
+                    weight += self.tensile_correction(r.norm_sqr())
+                dp += weight * self.rest_volume * self.gradient(i, j, r)
+            self.deltas[i] = dp
+
+    @ti.kernel
+    def apply_position_deltas(self, tick: ti.i32):
+        for i in range(self.n):
+            self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
+                                                      self.ids[i], tick)
+
+    @ti.kernel
+    def update_velocities(self, dt: ti.f32):
+        for i in range(self.n):
+            self.velocities[i] = (self.predicted[i] - self.positions[i]) / dt
+
+    @ti.kernel
+    def compute_vorticity(self, nbrs: ti.template()):
+        """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15); a scalar (z) in 2D."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            omega = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
+            for k in range(self.grid.neighbour_count[i]):
+                j = nbrs[i * capacity + k]
+                v_ij = self.velocities[j] - self.velocities[i]
+                g = self.gradient(i, j, self.predicted[i] - self.predicted[j])
+                w = self.rest_volume / ti.max(self.density_ratio[j], 1e-3)
+                if ti.static(self.dim == 3):
+                    omega += w * v_ij.cross(-g)
+                else:
+                    omega[0] += w * (v_ij[0] * -g[1] - v_ij[1] * -g[0])
+            self.vorticity[i] = omega
+
+    @ti.kernel
+    def apply_vorticity_confinement(self, nbrs: ti.template(), dt: ti.f32):
+        """f_i = epsilon (N x omega_i), N = eta/|eta|, eta = grad |omega| (eq. 16)."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            eta = ti.Vector.zero(ti.f32, self.dim)
+            for k in range(self.grid.neighbour_count[i]):
+                j = nbrs[i * capacity + k]
+                g = self.gradient(i, j, self.predicted[i] - self.predicted[j])
+                eta += self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * \
+                    self.vorticity[j].norm() * g
+            if eta.norm() > 1e-9:
+                big_n = eta / eta.norm()
+                omega = self.vorticity[i]
+                force = ti.Vector.zero(ti.f32, self.dim)
+                if ti.static(self.dim == 3):
+                    force = big_n.cross(omega)
+                else:
+                    force = ti.Vector([big_n[1] * omega[0], -big_n[0] * omega[0]])
+                self.deltas[i] = dt * self.terms.vorticity_epsilon * force
+            else:
+                self.deltas[i] = ti.zero(eta)
+        for i in range(self.n):
+            self.velocities[i] += self.deltas[i]
+
+    @ti.kernel
+    def apply_xsph_viscosity(self, nbrs: ti.template()):
+        """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted)."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            dv = ti.Vector.zero(ti.f32, self.dim)
+            for k in range(self.grid.neighbour_count[i]):
+                j = nbrs[i * capacity + k]
+                w = poly6((self.predicted[i] - self.predicted[j]).norm_sqr(), self.h,
+                          self.poly6_norm)
+                dv += self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w * \
+                    (self.velocities[j] - self.velocities[i])
+            self.deltas[i] = self.terms.viscosity_c * dv
+        for i in range(self.n):
+            self.velocities[i] += self.deltas[i]
+
+    @ti.kernel
+    def commit_positions(self):
+        for i in range(self.n):
+            self.positions[i] = self.predicted[i]
+
+    @ti.kernel
+    def compute_densities(self, nbrs: ti.template()):
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            xi = self.positions[i]
+            density, _ = self.wall_terms(xi)
+            density += self.self_density
+            for k in range(self.grid.neighbour_count[i]):
+                j = nbrs[i * capacity + k]
+                density += self.rest_volume * poly6((xi - self.positions[j]).norm_sqr(), self.h,
+                                                    self.poly6_norm)
+            self.density_ratio[i] = density
