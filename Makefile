@@ -1,0 +1,28 @@
+# Two commands for a fresh machine: `make run` (a bundled 3D scene -> frames/) and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test bench validate clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test,plot]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/pbf run configs/paper_3d.toml --out frames/ --overwrite
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/pbf bench
+
+validate: $(STAMP)
+	$(BIN)/pbf validate-physics dambreak --dim 2
+
+clean:
+	rm -rf $(VENV) frames bench_out validation .pytest_cache
