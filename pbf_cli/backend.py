@@ -26,7 +26,11 @@ def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = F
                       log_level=ti.INFO if verbose else ti.ERROR)
         if threads:
             kwargs["cpu_max_num_threads"] = int(threads)
-        ti.init(arch=ti.gpu if arch == "gpu" else ti.cpu, **kwargs)
+        # Not ti.gpu: it also probes OpenGL/GLES, which segfaults on a headless machine.
+        gpus = [ti.cuda, ti.metal, ti.vulkan]
+        if not verbose:
+            ti.set_logging_level(ti.ERROR)  # the probes' "libcuda.so not found" warnings
+        ti.init(arch=gpus if arch == "gpu" else ti.cpu, **kwargs)
         chosen = ti.lang.impl.current_cfg().arch
     name = str(chosen).split(".")[-1]
     if arch == "gpu" and chosen in (ti.x64, ti.arm64):

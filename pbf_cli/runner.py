@@ -44,7 +44,8 @@ def terms_for(scene: Scene):
         tensile_dq=s.tensile.dq if s.tensile else 0.2,
         viscosity_c=s.viscosity.c if s.viscosity else None,
         vorticity_epsilon=s.vorticity.epsilon if s.vorticity else None,
-        track_error=s.max_density_error is not None,
+        track_error=True,  # the last iteration's mean compression is reported in both modes
+        wall_friction=s.wall_friction.c_f if s.wall_friction else None,
     )
 
 
@@ -57,7 +58,8 @@ class Simulation:
         self.scene = scene
         self.layout = layout or plan_layout(scene)
         s = scene.solver
-        self.model: Model = build_model(scene.dim, self.layout.spacing, s.kernel_ratio, s.relaxation)
+        self.model: Model = build_model(scene.dim, self.layout.spacing, s.kernel_ratio, s.relaxation,
+                                        s.kernel)
         positions, velocities = seed_positions(scene, self.layout)
         self.n = len(positions)
         self.solver = PBFSolver(self.model, self.n, s.gravity, scene.domain.min, scene.domain.max,
@@ -99,6 +101,8 @@ class Simulation:
             self._move_walls(t)
             used, error = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations)
             total_iterations += used
+        if error < 0.0:  # fixed iterations: the step does not read the sum, read it once here
+            error = float(self.solver.compression_sum[None]) * 1e-9 / self.n
         self.frame += 1
         self.time = self.frame * self.frame_dt
         self.solver.measure_density()
@@ -106,6 +110,25 @@ class Simulation:
 
     def state(self) -> dict[str, np.ndarray]:
         return self.solver.state()
+
+    def snapshot(self) -> dict:
+        """What a checkpoint holds: the solver's internal-order state, frame, time and walls."""
+        snap = self.solver.snapshot()
+        snap.update(frame=self.frame, time=self.time,
+                    walls_min=tuple(float(x) for x in self.solver.box_lo.to_numpy()),
+                    walls_max=tuple(float(x) for x in self.solver.box_hi.to_numpy()))
+        return snap
+
+    def restore(self, snap: dict) -> None:
+        """Continue from a snapshot (a checkpoint): the next frames are bit-identical."""
+        if snap["positions"].shape != (self.n, self.scene.dim):
+            raise ValueError(f"checkpoint holds {snap['positions'].shape[0]} particles in "
+                             f"{snap['positions'].shape[1]}D, the scene {self.n} in "
+                             f"{self.scene.dim}D")
+        self.solver.restore(snap)
+        self.frame = int(snap["frame"])
+        self.time = self.frame * self.frame_dt
+        self._move_walls(self.time)
 
     def check_state(self, state: dict[str, np.ndarray]) -> None:
         pos = state["positions"]

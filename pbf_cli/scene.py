@@ -90,10 +90,22 @@ class Vorticity:
 
 
 @dataclass(frozen=True)
+class WallFriction:
+    """Wall shear tau = rho c_f |u_t|^2 on the particle layer touching a wall (bed friction).
+
+    The layer is one spacing thick, so its tangential velocity obeys dv/dt = -c_f |v| v / d; the
+    walls move only along their normals, so v is relative to the wall. Dimensionless, hence the
+    same at any scale and resolution; c_f ~ 0.002-0.01 for water on smooth walls."""
+
+    c_f: float = 0.005  # skin-friction coefficient, dimensionless
+
+
+@dataclass(frozen=True)
 class Solver:
     substeps: int = 4  # per frame (the minimum when cfl is set)
     iterations: int = 4  # constraint iterations per substep (fixed-count mode)
     gravity: tuple[float, ...] = ()  # [m/s^2]; empty = -9.81 along y
+    kernel: str = "cubic"  # "cubic" (one kernel for W and grad W) or "poly6_spiky" (the paper's)
     kernel_ratio: float = 2.0  # kernel radius h / particle spacing
     relaxation: float = 1.0  # epsilon / (rest sum_k |grad C|^2), eq. 11; > 0 keeps Jacobi stable
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
@@ -105,6 +117,7 @@ class Solver:
     tensile: Tensile | None = None
     viscosity: Viscosity | None = None
     vorticity: Vorticity | None = None
+    wall_friction: WallFriction | None = None  # free-slip walls when absent
 
 
 @dataclass(frozen=True)
@@ -155,12 +168,16 @@ class Scene:
         """The scene as loaded, defaults resolved: what the manifest records."""
         d = dataclasses.asdict(self)
         d.pop("source")
+        if d["solver"]["wall_friction"] is None:
+            del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
         return d
 
     def physics_hash(self) -> str:
-        """SHA-256 of every resolved key except scene.frames (extending a run keeps its hash)."""
+        """SHA-256 of every resolved key except scene.frames (extending a run keeps its hash) and
+        output.checkpoint_every (it changes no byte of the output), so --resume can trust it."""
         d = self.to_dict()
         d["scene"].pop("frames")
+        d["output"].pop("checkpoint_every")
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -393,6 +410,7 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         substeps=t.int("substeps", 4, lo=1, hi=100_000),
         iterations=t.int("iterations", 4, lo=1, hi=10_000),
         gravity=t.vector("gravity", dim, default=tuple(-9.81 if a == 1 else 0.0 for a in range(dim))),
+        kernel=t.str("kernel", "cubic", choices=("cubic", "poly6_spiky")),
         kernel_ratio=t.float("kernel_ratio", 2.0, lo=1.2, hi=4.0),
         relaxation=t.float("relaxation", 1.0, lo=0.0, lo_open=True, hi=1e6),
         boundary_jitter=t.float("boundary_jitter", 0.001, lo=0.0, hi=0.1),
@@ -420,6 +438,10 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
     s = t.table("vorticity")
     if s is not None:
         kw["vorticity"] = Vorticity(epsilon=s.float("epsilon", 0.0002, lo=0.0, hi=100.0))
+        s.done()
+    s = t.table("wall_friction")
+    if s is not None:
+        kw["wall_friction"] = WallFriction(c_f=s.float("c_f", 0.005, lo=0.0, hi=10.0))
         s.done()
     t.done()
     return Solver(**kw)

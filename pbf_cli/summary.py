@@ -13,11 +13,12 @@ COMPRESSION_WARNING = 0.03
 
 def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list[str]]:
     s = scene.solver
-    model = build_model(scene.dim, layout.spacing, s.kernel_ratio, s.relaxation)
+    model = build_model(scene.dim, layout.spacing, s.kernel_ratio, s.relaxation, s.kernel)
     mass = model.rest_volume * scene.fluid.rest_density
     dt = 1.0 / (scene.scene.fps * s.substeps)
     terms = [name for name, on in (("tensile", s.tensile), ("viscosity", s.viscosity),
-                                   ("vorticity", s.vorticity), ("pusher", scene.pusher)) if on]
+                                   ("vorticity", s.vorticity), ("wall friction", s.wall_friction),
+                                   ("pusher", scene.pusher)) if on]
     unit = "kg" if scene.dim == 3 else "kg/m"
     iterations = (f"{s.iterations} per substep" if s.max_density_error is None else
                   f"{s.min_iterations}..{s.max_iterations} to mean compression "

@@ -21,9 +21,11 @@ def sha256_file(path: str | Path) -> str:
 
 
 class Manifest:
-    def __init__(self, directory: Path, header: dict[str, Any]):
+    def __init__(self, directory: Path, header: dict[str, Any],
+                 frames: list[dict[str, Any]] | None = None):
         self.path = Path(directory) / MANIFEST
-        self.data: dict[str, Any] = {**header, "frames": []}
+        self.data: dict[str, Any] = {**header, "frames": sorted(frames or [],
+                                                                key=lambda e: e["frame"])}
 
     @classmethod
     def load(cls, path: str | Path) -> dict[str, Any]:
@@ -31,9 +33,14 @@ class Manifest:
             return json.load(f)
 
     def add_frame(self, entry: dict[str, Any]) -> None:
-        frames = self.data["frames"]
-        del frames[entry["frame"]:]  # a re-created frame replaces the old entry and all after it
+        """Insert a frame's entry in frame order; a re-created frame replaces its old entry."""
+        frames = [e for e in self.data["frames"] if e["frame"] != entry["frame"]]
         frames.append(entry)
+        frames.sort(key=lambda e: e["frame"])
+        self.data["frames"] = frames
+
+    def frame_numbers(self) -> list[int]:
+        return [e["frame"] for e in self.data["frames"]]
 
     def write(self) -> None:
         text = json.dumps(self.data, indent=1, sort_keys=False) + "\n"

@@ -41,12 +41,15 @@ class NeighbourGrid:
             self._tree.destroy()
         builder = ti.FieldsBuilder()
         self.neighbours = ti.field(ti.i32)
-        builder.dense(ti.i, self.n * capacity).place(self.neighbours)
+        # grad W of each listed pair, written by compute_lambdas and reused by the position
+        # deltas of the same iteration (positions do not move in between): no second sqrt.
+        self.pair_gradients = ti.Vector.field(self.dim, ti.f32)
+        builder.dense(ti.i, self.n * capacity).place(self.neighbours, self.pair_gradients)
         self._tree = builder.finalize()
         self.capacity = capacity
 
     def memory_bytes(self) -> int:
-        return 4 * (self.n * (4 + self.dim + self.capacity) + 2 * self.table_size)
+        return 4 * (self.n * (4 + (1 + self.dim) * self.capacity) + 2 * self.table_size)
 
     @ti.func
     def cell_of(self, x):
@@ -105,32 +108,50 @@ class NeighbourGrid:
 
     @ti.kernel
     def find_neighbours(self, positions: ti.template(), neighbours: ti.template()):
-        """Fills each particle's list from the 3^dim cells around it; counts past the capacity."""
+        """Fills each particle's list from the 3^dim cells around it; counts past the capacity.
+
+        With linear cell keys the three cells along the last axis are one contiguous slot
+        range, so each row of cells is scanned in one pass."""
         capacity = ti.static(neighbours.shape[0] // self.n)
+        last = ti.static(self.dim - 1)
         self.max_neighbours[None] = 0
         for i in range(self.n):
             xi = positions[i]
             ci = self.cell_of(xi)
             count = 0
-            for offset in ti.static(ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim)))):
-                cj = ci + offset
+            for row in ti.static(ti.grouped(ti.ndrange(*([(-1, 2)] * last)))):
+                cj = ci
                 inside = True
-                for a in ti.static(range(self.dim)):
+                for a in ti.static(range(last)):
+                    cj[a] = ci[a] + row[a]
                     if cj[a] < 0 or cj[a] >= self.cells[a]:
                         inside = False
                 if inside:
-                    key = self.key_of(cj)
-                    start = self.table_start[key]
-                    for j in range(start, start + self.table_count[key]):
-                        if j != i and (xi - positions[j]).norm_sqr() < self.h * self.h:
-                            # A hash key can hold several cells: count each particle once.
-                            same_cell = True
-                            if ti.static(not self.dense):
-                                same_cell = (self.cell_of(positions[j]) == cj).all()
-                            if same_cell:
+                    lo = ti.max(ci[last] - 1, 0)
+                    hi = ti.min(ci[last] + 1, self.cells[last] - 1)
+                    if ti.static(self.dense):
+                        cj[last] = lo
+                        start = self.table_start[self.key_of(cj)]
+                        cj[last] = hi
+                        key_hi = self.key_of(cj)
+                        end = self.table_start[key_hi] + self.table_count[key_hi]
+                        for j in range(start, end):
+                            if j != i and (xi - positions[j]).norm_sqr() < self.h * self.h:
                                 if count < capacity:
                                     neighbours[i * capacity + count] = j
                                 count += 1
+                    else:
+                        for c_last in range(lo, hi + 1):
+                            cj[last] = c_last
+                            key = self.key_of(cj)
+                            start = self.table_start[key]
+                            for j in range(start, start + self.table_count[key]):
+                                # A hash slot can hold several cells: take each particle once.
+                                if j != i and (xi - positions[j]).norm_sqr() < self.h * self.h \
+                                        and (self.cell_of(positions[j]) == cj).all():
+                                    if count < capacity:
+                                        neighbours[i * capacity + count] = j
+                                    count += 1
             self.neighbour_count[i] = ti.min(count, capacity)
             ti.atomic_max(self.max_neighbours[None], count)
 

@@ -32,6 +32,34 @@ def spiky_gradient(r, h: ti.template(), norm: ti.template()):
 
 
 @ti.func
+def cubic(r_len: ti.f32, h: ti.template(), norm: ti.template()) -> ti.f32:
+    """Cubic spline (M4) W: K (6q^3 - 6q^2 + 1) for q = r/h <= 1/2, 2K (1 - q)^3 up to q = 1."""
+    q = r_len / h
+    w = 0.0
+    if q <= 0.5:
+        w = norm * (6.0 * q * q * (q - 1.0) + 1.0)
+    elif q < 1.0:
+        w = norm * 2.0 * (1.0 - q) ** 3
+    return w
+
+
+@ti.func
+def cubic_gradient(r, h: ti.template(), norm: ti.template()):
+    """grad W of the cubic spline: (6K/h) q (3q - 2) r/|r| inside, -(6K/h) (1 - q)^2 r/|r| outside."""
+    g = ti.zero(r)
+    r_len = r.norm()
+    q = r_len / h
+    if r_len > 0.0 and q < 1.0:
+        factor = 0.0
+        if q <= 0.5:
+            factor = q * (3.0 * q - 2.0)
+        else:
+            factor = -(1.0 - q) * (1.0 - q)
+        g = (6.0 * norm / h) * factor / r_len * r
+    return g
+
+
+@ti.func
 def hash_u32(x: ti.u32) -> ti.u32:
     """A 32-bit integer finaliser (lowbias32): counter-based randomness, no state."""
     x ^= x >> 16

@@ -37,6 +37,39 @@ def spiky_grad_mag(r: np.ndarray, dim: int, h: float) -> np.ndarray:
     return spiky_grad_norm(dim, h) * q**2
 
 
+def cubic_norm(dim: int, h: float) -> float:
+    """Cubic spline (M4) with support h: W = K f(r/h), K = 8/(pi h^3) in 3D, 40/(7 pi h^2) in 2D."""
+    return 8.0 / (math.pi * h**3) if dim == 3 else 40.0 / (7.0 * math.pi * h**2)
+
+
+def cubic(r: np.ndarray, dim: int, h: float) -> np.ndarray:
+    q = np.asarray(r, dtype=np.float64) / h
+    inner = 6.0 * q**3 - 6.0 * q**2 + 1.0
+    outer = 2.0 * np.clip(1.0 - q, 0.0, None) ** 3
+    return cubic_norm(dim, h) * np.where(q <= 0.5, inner, outer)
+
+
+def cubic_grad_mag(r: np.ndarray, dim: int, h: float) -> np.ndarray:
+    """|dW/dr| of the cubic spline: 6K q (2 - 3q) / h inside q <= 1/2, 6K (1 - q)^2 / h outside."""
+    q = np.asarray(r, dtype=np.float64) / h
+    inner = q * (2.0 - 3.0 * q)
+    outer = np.clip(1.0 - q, 0.0, None) ** 2
+    return 6.0 * cubic_norm(dim, h) / h * np.where(q <= 0.5, inner, outer)
+
+
+KERNELS = ("cubic", "poly6_spiky")
+
+
+def kernel_value(kernel: str, r, dim: int, h: float) -> np.ndarray:
+    """The density kernel W: cubic spline, or poly6 (the paper's mix)."""
+    return cubic(r, dim, h) if kernel == "cubic" else poly6(r, dim, h)
+
+
+def kernel_grad_mag(kernel: str, r, dim: int, h: float) -> np.ndarray:
+    """|grad W| used for grad C: the cubic's own gradient, or spiky's (the paper's mix)."""
+    return cubic_grad_mag(r, dim, h) if kernel == "cubic" else spiky_grad_mag(r, dim, h)
+
+
 def lattice_offsets(dim: int, spacing: float, h: float) -> np.ndarray:
     """Offsets of all points of a regular lattice within the kernel radius (centre included)."""
     k = int(math.ceil(h / spacing))
@@ -48,6 +81,7 @@ def lattice_offsets(dim: int, spacing: float, h: float) -> np.ndarray:
 @dataclass(frozen=True)
 class Model:
     dim: int
+    kernel: str  # "cubic" or "poly6_spiky"
     spacing: float  # d [m]
     h: float  # kernel radius [m]
     rest_volume: float  # m / rho0 [m^dim]: makes sum_j V0 W_ij = 1 on the seeding lattice
@@ -58,19 +92,21 @@ class Model:
     wall_gradient: np.ndarray  # (dim, T): G_c(rho), perpendicular |grad| sum
 
 
-def build_model(dim: int, spacing: float, kernel_ratio: float, relaxation: float) -> Model:
+def build_model(dim: int, spacing: float, kernel_ratio: float, relaxation: float,
+                kernel: str = "cubic") -> Model:
     h = kernel_ratio * spacing
     offsets = lattice_offsets(dim, spacing, h)
     r = np.sqrt(np.einsum("ij,ij->i", offsets, offsets))
-    rest_volume = 1.0 / poly6(r, dim, h).sum()
+    rest_volume = 1.0 / kernel_value(kernel, r, dim, h).sum()
     # grad_{p_i} C_i = V0 sum_j grad W_ij vanishes by symmetry; each neighbour contributes V0 |grad W|.
-    rest_grad_sq = float(np.sum((rest_volume * spiky_grad_mag(r[r > 0], dim, h)) ** 2))
-    density, gradient = wall_tables(dim, spacing, h)
-    return Model(dim, spacing, h, float(rest_volume), relaxation * rest_grad_sq, rest_grad_sq,
-                 int(np.count_nonzero(r > 0)), density, gradient)
+    rest_grad_sq = float(np.sum((rest_volume * kernel_grad_mag(kernel, r[r > 0], dim, h)) ** 2))
+    density, gradient = wall_tables(dim, spacing, h, kernel)
+    return Model(dim, kernel, spacing, h, float(rest_volume), relaxation * rest_grad_sq,
+                 rest_grad_sq, int(np.count_nonzero((r > 0) & (r < h))), density, gradient)
 
 
-def wall_tables(dim: int, spacing: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+def wall_tables(dim: int, spacing: float, h: float,
+                kernel: str = "cubic") -> tuple[np.ndarray, np.ndarray]:
     """Ghost-lattice sums beyond a wall as functions of the perpendicular distance rho.
 
     For c lateral dimensions, F_c(rho) = sum_{m in Z^c} W(sqrt(rho^2 + |m d|^2)) is the density a
@@ -87,10 +123,10 @@ def wall_tables(dim: int, spacing: float, h: float) -> tuple[np.ndarray, np.ndar
         lateral = np.array(list(itertools.product(np.arange(-k, k + 1) * spacing, repeat=c)))
         lat_sq = (lateral**2).sum(axis=1) if c else np.zeros(1)
         r = np.sqrt(rho[:, None] ** 2 + lat_sq[None, :])
-        density[c] = poly6(r, dim, h).sum(axis=1)
+        density[c] = kernel_value(kernel, r, dim, h).sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             perpendicular = np.where(r > 0, rho[:, None] / r, 0.0)
-        gradient[c] = (spiky_grad_mag(r, dim, h) * perpendicular).sum(axis=1)
+        gradient[c] = (kernel_grad_mag(kernel, r, dim, h) * perpendicular).sum(axis=1)
     return density, gradient
 
 
@@ -116,7 +152,7 @@ def estimate_memory(dim: int, n: int, spacing: float, kernel_ratio: float,
     rest = len(lattice_offsets(dim, spacing, h)) - 1
     cells = math.prod(max(int(math.ceil(s / h)), 1) for s in domain_size)
     _, slots = cell_table_size(n, cells)
-    per_particle = 4 * (5 * dim + 4 + 4 + neighbour_capacity(rest) + (3 if vorticity else 0))
+    per_particle = 4 * (6 * dim + 8 + (1 + dim) * neighbour_capacity(rest) + (3 if vorticity else 0))
     host = 8 * n * (3 * dim + 4)  # NumPy copies of a frame (float64 worst case) and its PLY
     return int(n * per_particle + 8 * slots + host + 64 * 2**20)
 

@@ -9,8 +9,12 @@ Choices that differ from the paper, and why:
   and pulling it together is what makes the paper's s_corr necessary.
 - epsilon is `relaxation` x the rest sum_k |grad C|^2: plain Jacobi PBF is unstable (largest
   eigenvalue of D^-1 J J^T at rest ~2.1 in 2D, ~2.8 in 3D), and a relative epsilon is scale-free.
-- Walls contribute the density of the mirrored lattice beyond them (model.wall_tables), so
-  particles do not stack on the floor, and their gradient pushes particles off the wall.
+- Walls contribute the density of the mirrored lattice beyond them (model.wall_tables), and
+  a particle's centre is kept half a spacing off each wall (where that lattice puts it), so
+  the bottom row neither stacks on the floor nor is over-compressed.
+- The default kernel is the cubic spline for both W and grad W (`solver.kernel = "cubic"`);
+  the paper's poly6/spiky mix is `"poly6_spiky"`. With the mix, grad C is not the gradient of
+  C, and a resting tank keeps boiling (README, "Kernel choice").
 - Particles are reordered by cell every substep (better locality, fixed neighbour order).
 """
 
@@ -22,8 +26,12 @@ import numpy as np
 import taichi as ti
 
 from .grid import NeighbourGrid
-from .kernels import hash_unit, poly6, spiky_gradient
-from .model import WALL_TABLE_SIZE, Model, neighbour_capacity, poly6_norm, spiky_grad_norm
+from .kernels import cubic, cubic_gradient, hash_unit, poly6, spiky_gradient
+from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
+                    neighbour_capacity, poly6_norm, spiky_grad_norm)
+
+
+WALL_CONTACT = 0.5
 
 
 @dataclass(frozen=True)
@@ -36,6 +44,7 @@ class Terms:
     viscosity_c: float | None = None
     vorticity_epsilon: float | None = None
     track_error: bool = False  # accumulate mean compression each iteration (error target)
+    wall_friction: float | None = None  # skin-friction coefficient c_f of the walls
 
 
 @ti.data_oriented
@@ -47,23 +56,33 @@ class PBFSolver:
         self.h, self.spacing = float(model.h), float(model.spacing)
         self.rest_volume = float(model.rest_volume)
         self.epsilon = float(model.epsilon)
+        self.use_cubic = model.kernel == "cubic"
+        self.cubic_norm = float(cubic_norm(dim, model.h))
         self.poly6_norm = float(poly6_norm(dim, model.h))
         self.spiky_norm = float(spiky_grad_norm(dim, model.h))
-        self.self_density = self.rest_volume * self.poly6_norm * self.h**6  # V0 W(0)
+        self.self_density = self.rest_volume * float(kernel_value(model.kernel, 0.0, dim, model.h))
+        # Coincident particles are pushed apart as hard as the kernel ever pushes.
+        samples = np.linspace(0.0, model.h, 257)
+        self.tie_gradient = float(kernel_grad_mag(model.kernel, samples, dim, model.h).max())
         self.gravity = [float(g) for g in gravity]
         self.seed = int(seed) & 0xFFFFFFFF
         self.jitter = float(boundary_jitter) * self.spacing
+        # A particle's centre stays half a spacing off a wall: where the mirrored lattice puts it.
+        self.contact = WALL_CONTACT * self.spacing
         self.wall_layers = max(int(math.ceil(model.h / model.spacing - 0.5)), 1)
         self.use_tensile = terms.tensile_k is not None
+        self.use_friction = terms.wall_friction is not None
+        self.friction_cf = float(terms.wall_friction or 0.0)
         if self.use_tensile:
             r_sq = (terms.tensile_dq * model.h) ** 2
-            self.tensile_ref = float(self.poly6_norm * (model.h**2 - r_sq) ** 3)
+            self.tensile_ref = float(kernel_value(model.kernel, math.sqrt(r_sq), dim, model.h))
 
         vec = ti.types.vector(dim, ti.f32)
         self.positions = ti.Vector.field(dim, ti.f32, n)
         self.predicted = ti.Vector.field(dim, ti.f32, n)
         self.velocities = ti.Vector.field(dim, ti.f32, n)
         self.deltas = ti.Vector.field(dim, ti.f32, n)
+        self.wall_gradients = ti.Vector.field(dim, ti.f32, n)
         self.scratch = ti.Vector.field(dim, ti.f32, n)
         self.ids = ti.field(ti.i32, n)
         self.scratch_ids = ti.field(ti.i32, n)
@@ -107,23 +126,37 @@ class PBFSolver:
             out[name] = b
         return out
 
+    def snapshot(self) -> dict:
+        """The full state between substeps in *internal* (cell-sorted) order, plus the jitter
+        counter: restoring exactly this continues a run bit for bit (checkpoints)."""
+        return {"positions": self.positions.to_numpy(), "velocities": self.velocities.to_numpy(),
+                "ids": self.ids.to_numpy(), "density_ratio": self.density_ratio.to_numpy(),
+                "tick": self.tick}
+
+    def restore(self, snap: dict) -> None:
+        """Inverse of snapshot(); `predicted` equals `positions` after a committed substep."""
+        self.set_state(snap["positions"], snap["velocities"], snap["ids"])
+        self.predicted.copy_from(self.positions)
+        self.density_ratio.from_numpy(np.ascontiguousarray(snap["density_ratio"], dtype=np.float32))
+        self.tick = int(snap["tick"])
+
     # ------------------------------------------------------------------ the algorithm
     def step(self, dt: float, iterations: int, max_error: float | None = None,
              min_iterations: int = 1) -> tuple[int, float]:
         """One substep of Algorithm 1. Returns (iterations used, last mean compression or -1)."""
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
-        nbrs = self.grid.neighbours
+        nbrs, grads = self.grid.neighbours, self.grid.pair_gradients
         used, error = 0, -1.0
         for it in range(iterations):
             self.compression_sum[None] = 0
-            self.compute_lambdas(nbrs)
+            self.compute_lambdas(nbrs, grads)
             used = it + 1
             if max_error is not None:
                 error = self.compression_sum[None] * 1e-9 / self.n
                 if used > min_iterations and error <= max_error:
                     break
-            self.compute_position_deltas(nbrs)
+            self.compute_position_deltas(nbrs, grads)
             self.apply_position_deltas(self.tick * 65536 + it + 1)
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -155,10 +188,24 @@ class PBFSolver:
     @ti.func
     def gradient(self, i, j, r):
         """Spiky gradient of pair (i, j); coincident pairs get a hashed, antisymmetric direction."""
-        g = spiky_gradient(r, self.h, self.spiky_norm)
+        g = ti.zero(r)
+        if ti.static(self.use_cubic):
+            g = cubic_gradient(r, self.h, self.cubic_norm)
+        else:
+            g = spiky_gradient(r, self.h, self.spiky_norm)
         if r.norm_sqr() < (1e-6 * self.h) ** 2:
-            g = -self.spiky_norm * self.h * self.h * self.tie_direction(i, j)
+            g = -self.tie_gradient * self.tie_direction(i, j)
         return g
+
+    @ti.func
+    def kernel(self, r) -> ti.f32:
+        """W(r) of the density estimate (eq. 2): cubic spline, or the paper's poly6."""
+        w = 0.0
+        if ti.static(self.use_cubic):
+            w = cubic(r.norm(), self.h, self.cubic_norm)
+        else:
+            w = poly6(r.norm_sqr(), self.h, self.poly6_norm)
+        return w
 
     @ti.func
     def wall_lookup(self, row, rho):
@@ -223,16 +270,16 @@ class PBFSolver:
             if ti.static(self.jitter > 0.0):
                 jitter = self.jitter * hash_unit(ti.u32(self.seed), ti.u32(pid), ti.u32(tick),
                                                  ti.u32(a))
-            if x[a] < lo[a]:
-                x[a] = lo[a] + jitter
-            if x[a] > hi[a]:
-                x[a] = hi[a] - jitter
+            if x[a] < lo[a] + self.contact:
+                x[a] = lo[a] + self.contact + jitter
+            if x[a] > hi[a] - self.contact:
+                x[a] = hi[a] - self.contact - jitter
         return x
 
     @ti.func
-    def tensile_correction(self, r_sq):
+    def tensile_correction(self, r):
         """s_corr = -k (W(r) / W(dq))^n (eq. 13)."""
-        ratio = poly6(r_sq, self.h, self.poly6_norm) / self.tensile_ref
+        ratio = self.kernel(r) / self.tensile_ref
         return -self.terms.tensile_k * ratio ** ti.static(self.terms.tensile_n)
 
     # ------------------------------------------------------------------ phases (ti.kernel)
@@ -264,19 +311,21 @@ class PBFSolver:
             self.ids[k] = self.scratch_ids[k]
 
     @ti.kernel
-    def compute_lambdas(self, nbrs: ti.template()):
+    def compute_lambdas(self, nbrs: ti.template(), grads: ti.template()):
         """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11)."""
         capacity = ti.static(nbrs.shape[0] // self.n)
         for i in range(self.n):
             xi = self.predicted[i]
             density, grad_i = self.wall_terms(xi)
+            self.wall_gradients[i] = grad_i
             density += self.self_density
             grad_sq = 0.0
             for k in range(self.grid.neighbour_count[i]):
                 j = nbrs[i * capacity + k]
                 r = xi - self.predicted[j]
-                density += self.rest_volume * poly6(r.norm_sqr(), self.h, self.poly6_norm)
+                density += self.rest_volume * self.kernel(r)
                 g = self.rest_volume * self.gradient(i, j, r)
+                grads[i * capacity + k] = g
                 grad_i += g
                 grad_sq += g.norm_sqr()
             constraint = ti.max(density - 1.0, 0.0)
@@ -286,20 +335,22 @@ class PBFSolver:
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
 
     @ti.kernel
-    def compute_position_deltas(self, nbrs: ti.template()):
+    def compute_position_deltas(self, nbrs: ti.template(), grads: ti.template()):
         """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14)."""
         capacity = ti.static(nbrs.shape[0] // self.n)
         for i in range(self.n):
-            xi, lambda_i = self.predicted[i], self.lambdas[i]
-            _, wall_grad = self.wall_terms(xi)
-            dp = lambda_i * wall_grad
+            lambda_i = self.lambdas[i]
+            # Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
+            # lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably
+            # pumped energy into a resting 3D tank; the half-spacing contact clamp keeps the
+            # bottom row where the lattice puts it instead.
+            dp = lambda_i * self.wall_gradients[i]
             for k in range(self.grid.neighbour_count[i]):
                 j = nbrs[i * capacity + k]
-                r = xi - self.predicted[j]
                 weight = lambda_i + self.lambdas[j]
                 if ti.static(self.use_tensile):
-                    weight += self.tensile_correction(r.norm_sqr())
-                dp += weight * self.rest_volume * self.gradient(i, j, r)
+                    weight += self.tensile_correction(self.predicted[i] - self.predicted[j])
+                dp += weight * grads[i * capacity + k]
             self.deltas[i] = dp
 
     @ti.kernel
@@ -311,7 +362,24 @@ class PBFSolver:
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
         for i in range(self.n):
-            self.velocities[i] = (self.predicted[i] - self.positions[i]) / dt
+            v = (self.predicted[i] - self.positions[i]) / dt
+            if ti.static(self.use_friction):
+                v = self.wall_friction(self.predicted[i], v, dt)
+            self.velocities[i] = v
+
+    @ti.func
+    def wall_friction(self, x, v, dt):
+        """Wall shear tau = rho c_f |v_t|^2 on the layer one spacing thick touching a wall:
+        dv_t/dt = -c_f |v_t| v_t / d, integrated implicitly (unconditionally stable). Walls move
+        only along their normals, so v_t is already relative to the wall."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        for a in ti.static(range(self.dim)):
+            if x[a] - lo[a] < self.spacing or hi[a] - x[a] < self.spacing:
+                normal = v[a]
+                v[a] = 0.0
+                v = v / (1.0 + self.friction_cf * v.norm() * dt / self.spacing)
+                v[a] = normal
+        return v
 
     @ti.kernel
     def compute_vorticity(self, nbrs: ti.template()):
@@ -363,8 +431,7 @@ class PBFSolver:
             dv = ti.Vector.zero(ti.f32, self.dim)
             for k in range(self.grid.neighbour_count[i]):
                 j = nbrs[i * capacity + k]
-                w = poly6((self.predicted[i] - self.predicted[j]).norm_sqr(), self.h,
-                          self.poly6_norm)
+                w = self.kernel(self.predicted[i] - self.predicted[j])
                 dv += self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w * \
                     (self.velocities[j] - self.velocities[i])
             self.deltas[i] = self.terms.viscosity_c * dv
@@ -385,6 +452,5 @@ class PBFSolver:
             density += self.self_density
             for k in range(self.grid.neighbour_count[i]):
                 j = nbrs[i * capacity + k]
-                density += self.rest_volume * poly6((xi - self.positions[j]).norm_sqr(), self.h,
-                                                    self.poly6_norm)
+                density += self.rest_volume * self.kernel(xi - self.positions[j])
             self.density_ratio[i] = density
