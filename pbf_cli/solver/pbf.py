@@ -76,6 +76,9 @@ class PBFSolver:
         if self.use_tensile:
             r_sq = (terms.tensile_dq * model.h) ** 2
             self.tensile_ref = float(kernel_value(model.kernel, math.sqrt(r_sq), dim, model.h))
+            # lambda is C / sum |grad C|^2 [m^2]: s_corr joins it as an equivalent constraint
+            # value, mapped by the rest denominator (a bare k would be in 1/m, scale-bound).
+            self.tensile_scale = float(1.0 / (model.rest_grad_sq + model.epsilon))
 
         vec = ti.types.vector(dim, ti.f32)
         self.positions = ti.Vector.field(dim, ti.f32, n)
@@ -280,7 +283,7 @@ class PBFSolver:
     def tensile_correction(self, r):
         """s_corr = -k (W(r) / W(dq))^n (eq. 13)."""
         ratio = self.kernel(r) / self.tensile_ref
-        return -self.terms.tensile_k * ratio ** ti.static(self.terms.tensile_n)
+        return -self.terms.tensile_k * self.tensile_scale * ratio ** ti.static(self.terms.tensile_n)
 
     # ------------------------------------------------------------------ phases (ti.kernel)
     @ti.kernel
