@@ -52,12 +52,7 @@ def test_validate_passes_and_summarises(name):
     assert "Traceback" not in result.output
 
 
-@pytest.mark.parametrize("name", [
-    "paper_2d", "paper_3d", "dam_break_3d",
-    pytest.param("dam_break_2d", marks=pytest.mark.xfail(strict=True, reason=(
-        "16 substeps of 2.08 ms with 4 iterations: validate estimates ~11 % compression of the "
-        "1 m column (a 60-frame run measured mean compression ~2 %, max ~7-15 %)"))),
-])
+@pytest.mark.parametrize("name", ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d"])
 def test_bundled_scenes_raise_no_compression_warning(name):
     """The bundled scenes use settings that settle: validate has nothing to warn about."""
     result = CliRunner().invoke(main, ["validate", str(CONFIGS / f"{name}.toml")])
