@@ -51,6 +51,15 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         warnings.append(f"solver.substeps: a {depth:g} m column at dt = {dt * 1e3:.3g} ms with "
                         f"{iters} iterations compresses by roughly {est:.0%}; raise substeps "
                         f"(they help far more than iterations)")
+    # A particle falling the height of the fluid reaches sqrt(2 g H); a substep that moves it more
+    # than a spacing (CFL > 1) stays finite but is inaccurate (measured: CFL 10-30 at 24 fps
+    # with one substep, speeds several times the physical ones).
+    top = max(b.max[1] for b in scene.fluid.blocks) - scene.domain.min[1]
+    courant = math.sqrt(2.0 * g * top) * dt / layout.spacing
+    if s.cfl is None and courant > 1.0:
+        warnings.append(f"solver.substeps: at dt = {dt * 1e3:.3g} ms a particle falling {top:g} m "
+                        f"moves {courant:.1f} spacings per substep (CFL > 1); raise substeps or "
+                        f"set solver.cfl")
     return lines, warnings
 
 
