@@ -18,7 +18,6 @@ shared machine: compare rows of one run, not runs of different days.
 from __future__ import annotations
 
 import csv
-import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -260,7 +259,3 @@ def select_configs(configs: list[BenchConfig], only: str | None) -> list[BenchCo
         raise ValueError(f"--only {only!r} matches none of: "
                          + ", ".join(c.label.split(" ")[0] for c in configs))
     return chosen
-
-
-def frames_hint(s: DamBreakSetup) -> int:
-    return int(math.ceil(s.t_end / s.frame_T))
