@@ -101,6 +101,7 @@ def sweep_configs(dim: int = 2, resolution: int = 16) -> list[BenchConfig]:
     rows += [BenchConfig(f"cfl={c:g}", "substeps", replace(base, cfl=c)) for c in (0.8, 0.2)]
     rows += [BenchConfig(f"h={k:g}d", "kernel radius", replace(base, kernel_ratio=k))
              for k in (1.5, 2.5)]
+    rows.append(BenchConfig("poly6_spiky", "kernel", replace(base, kernel="poly6_spiky")))
     return rows
 
 

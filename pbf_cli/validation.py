@@ -71,6 +71,7 @@ class DamBreakSetup:
     min_iterations: int = 2
     max_iterations: int = 50
     kernel_ratio: float = 2.0
+    kernel: str = "cubic"  # solver.kernel: "cubic" or "poly6_spiky"
     viscosity: float | None = None  # XSPH c; None = off
     wall_friction: float | None = None  # skin-friction coefficient c_f of the walls; None = off
 
@@ -122,7 +123,7 @@ def dambreak_toml(s: DamBreakSetup) -> str:
         f"[fluid]\nspacing = {d!r}\nrest_density = 1000.0\n\n"
         f"[[fluid.block]]\nmin = {_vec(lo[:1] + [0.0] + lo[2:])}\nmax = {_vec(block_hi)}\n\n"
         f"[solver]\nsubsteps = {s.substeps_per_frame()}\n{iterations}"
-        f"kernel_ratio = {s.kernel_ratio!r}\ngravity = {_vec(gravity)}\n"
+        f"kernel = \"{s.kernel}\"\nkernel_ratio = {s.kernel_ratio!r}\ngravity = {_vec(gravity)}\n"
         f"\n{viscosity}"
     )
 
