@@ -239,7 +239,9 @@ def summary_lines(r: DamBreakResult) -> list[str]:
     e0, e1 = r.errors(0.0), r.errors(RELEASE_OFFSET_T)
     return [
         f"Martin & Moyce dam break, {s.dim}D, a = {s.a:g} m, spacing a/{s.resolution} "
-        f"= {s.spacing:.4g} m, {r.particles} particles",
+        f"= {s.spacing:.4g} m, {r.particles} particles, "
+        + (f"wall friction c_f = {s.wall_friction:g}" if s.wall_friction is not None
+           else "free-slip walls"),
         f"  {r.substeps} substeps ({s.substeps_per_frame()} per frame, dt = "
         f"{1e3 * s.frame_T * s.time_unit / s.substeps_per_frame():.4g} ms), "
         f"{r.iterations / max(r.substeps, 1):.2f} iterations per substep, "
@@ -286,7 +288,8 @@ def plot_fronts(results: list[DamBreakResult], path: Path) -> Path | None:
     tt = np.linspace(0.0, t_max, 50)
     ax.plot(tt, ritter_front(tt), ":", color="grey", label="Ritter, Z = 1 + 2T")
     for r in results:
-        label = (f"pbf {r.setup.dim}D a/{r.setup.resolution} "
+        walls = f" c_f={r.setup.wall_friction:g}" if r.setup.wall_friction is not None else ""
+        label = (f"pbf {r.setup.dim}D a/{r.setup.resolution}{walls} "
                  f"({100 * r.mean_error():.1f} %, shifted {100 * r.mean_error(RELEASE_OFFSET_T):.1f} %)")
         ax.plot(r.T, r.Z, "-", label=label)
     ax.plot(EXPERIMENT_T, EXPERIMENT_Z, "ko", label="Martin & Moyce 1952, a = 2.25 in")

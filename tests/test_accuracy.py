@@ -211,3 +211,47 @@ def test_hydrostatic_tank_conserves_volume(taichi_cpu):
     assert r.height_ratio == pytest.approx(1.0, abs=0.01)
     assert r.interior_compression <= 0.005
     assert r.max_speed < 0.5
+
+
+# --------------------------------------------------------------------------- wall friction
+
+SLIDING = """
+    [scene]
+    dimension = 2
+    frames = 6
+    fps = 30
+    [domain]
+    min = [0.0, 0.0]
+    max = [2.0, 0.3]
+    [fluid]
+    spacing = 0.02
+    [[fluid.block]]
+    min = [0.0, 0.0]
+    max = [0.2, 0.04]
+    velocity = [1.0, 0.0]
+    [solver]
+    substeps = 8
+    iterations = 4
+"""
+
+
+def test_wall_friction_is_optional_and_slows_a_sliding_layer(taichi_cpu):
+    from pbf_cli.scene import SceneError
+
+    free = parse_scene(textwrap.dedent(SLIDING))
+    rough = parse_scene(textwrap.dedent(SLIDING) + "[solver.wall_friction]\nc_f = 0.05\n")
+    assert free.solver.wall_friction is None and rough.solver.wall_friction.c_f == 0.05
+    assert "wall_friction" not in free.to_dict()["solver"]  # absent: older hashes unchanged
+    with pytest.raises(SceneError, match="solver.wall_friction.cf"):
+        parse_scene(textwrap.dedent(SLIDING) + "[solver.wall_friction]\ncf = 0.05\n")
+
+    from pbf_cli.runner import Simulation
+
+    speeds = []
+    for scene in (free, rough):
+        sim = Simulation(scene)
+        sim.run(scene.scene.frames, lambda i, st, s: None)
+        speeds.append(float(sim.state()["velocities"][:, 0].mean()))
+    assert speeds[0] == pytest.approx(1.0, abs=0.01)  # free-slip walls keep the layer's speed
+    # The touching layer obeys dv/dt = -c_f v^2 / d: v = 1 / (1 + 0.05 * 0.2 / 0.02) = 0.67.
+    assert 0.5 < speeds[1] < 0.9
