@@ -254,8 +254,9 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 @click.option("--scene", "scenes", multiple=True, type=click.Path(dir_okay=False),
               help="Scene to time (repeatable) [default: configs/dam_break_3d.toml and "
                    "configs/paper_2d.toml].")
-@click.option("--substeps", type=click.IntRange(min=1), default=20, show_default=True,
-              help="Substeps timed per scene, after a warm-up frame.")
+@click.option("--substeps", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Substeps timed per scene, after a warm-up frame (100 = 0.2 s of "
+                   "dam_break_3d: its block falls 5 cm before it lands).")
 @click.option("--scenes/--no-scenes", "do_scenes", default=True, help="Time the scenes.")
 @click.option("--sweep/--no-sweep", "do_sweep", default=True, help="Run the speed/error sweep.")
 @click.option("--dim", type=click.Choice(["2", "3"]), default="2", show_default=True,
