@@ -178,6 +178,7 @@ def plot_pareto(rows: list[dict], path: Path) -> Path | None:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:
         return None
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), dpi=120)
@@ -195,6 +196,10 @@ def plot_pareto(rows: list[dict], path: Path) -> Path | None:
         ax.plot([xs[i] for i in front], [ys[i] for i in front], "k--", lw=1, label="Pareto front")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+            axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(f"{title} [%]")
         ax.set_ylabel("wall ms per simulated second")
         ax.grid(alpha=0.3, which="both")
