@@ -208,11 +208,11 @@ def validate(scene):
 
 
 @main.command("validate-physics")
-@click.argument("case", type=click.Choice(["dambreak"]))
+@click.argument("case", type=click.Choice(["dambreak", "tank"]))
 @click.option("--dim", type=click.Choice(["2", "3"]), default="2", show_default=True)
 @click.option("--resolution", "resolutions", type=click.IntRange(min=4, max=400), multiple=True,
-              help="Particles across the column width a; repeat it to show convergence "
-                   "[default: 20 and 40 in 2D, 12 in 3D].")
+              help="Particles across the column width a (tank: across its depth); repeat it "
+                   "to show convergence [default: 20 and 40 in 2D, 12 in 3D; tank 20].")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="validation",
               show_default=True, help="Folder for dambreak.csv and dambreak.png.")
 @click.option("--cfl", type=click.FloatRange(min=0.01, max=2.0), default=0.4, show_default=True,
@@ -228,12 +228,23 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 
     dambreak: Martin & Moyce (1952), a column of width a and height 2a released in a tank; the
     front Z = x/a against T = t sqrt(2g/a), with and without a release-time offset.
+
+    tank: a block filling a tank's width settles for 1 s; its height must stay within 1 % and
+    its interior mean compression within 0.5 % (printed only, nothing written).
     """
-    from .validation import DamBreakSetup, run_dambreak, summary_lines, write_outputs
+    from .validation import (DamBreakSetup, TankSetup, run_dambreak, run_tank, summary_lines,
+                             tank_lines, write_outputs)
 
     dim = int(dim)
     if out.exists() and not out.is_dir():
         raise BadInput(f"--out {out}: is a file, expected a folder")
+    if case == "tank":
+        _start_backend("cpu", threads, False)
+        for n in resolutions or (20,):
+            r = run_tank(TankSetup(dim=dim, resolution=n, max_density_error=max_density_error))
+            for line in tank_lines(r):
+                click.echo(line)
+        return
     resolutions = resolutions or ((20, 40) if dim == 2 else (12,))
     _start_backend("cpu", threads, False)
     results = []

@@ -43,6 +43,10 @@ RELEASE_OFFSET_T = 0.175
 
 GRAVITY = 9.81  # [m/s^2]
 
+# Targets of issue 4 for the mean relative front error (free-slip walls run ahead of experiment).
+TARGET_NO_SHIFT = 0.15
+TARGET_OFFSET = 0.05
+
 
 def ritter_front(T: np.ndarray) -> np.ndarray:
     """Ritter's inviscid shallow-water front, Z = 1 + 2T: an upper bound on the experiment."""
@@ -248,9 +252,10 @@ def summary_lines(r: DamBreakResult) -> list[str]:
         f"{r.wall_seconds:.1f} s wall",
         f"  compression: mean {100 * r.mean_compression:.3f} %, max {100 * r.max_compression:.2f} %",
         f"  mean relative front error, no time shift:      {100 * np.mean(np.abs(e0)):.2f} % "
-        f"(signed {100 * np.mean(e0):+.2f} %)",
+        f"(signed {100 * np.mean(e0):+.2f} %; target <= {100 * TARGET_NO_SHIFT:g} %)",
         f"  mean relative front error, release offset {RELEASE_OFFSET_T:g}: "
-        f"{100 * np.mean(np.abs(e1)):.2f} % (signed {100 * np.mean(e1):+.2f} %)",
+        f"{100 * np.mean(np.abs(e1)):.2f} % (signed {100 * np.mean(e1):+.2f} %; "
+        f"target <= {100 * TARGET_OFFSET:g} %)",
     ]
 
 
@@ -324,7 +329,9 @@ class TankSetup:
     seconds: float = 1.0  # simulated
     fps: float = 30.0
     cfl: float = 0.4
-    substeps: int = 8  # the minimum per frame (CFL raises it when the liquid moves)
+    # The minimum per frame (CFL raises it when the liquid moves). 32 rather than 8: at 20
+    # particles deep the error target then takes ~12 iterations per substep instead of ~120.
+    substeps: int = 32
     max_density_error: float | None = 0.001
     iterations: int = 4
 
@@ -391,3 +398,30 @@ def run_tank(s: TankSetup) -> TankResult:
         iterations=float(sum(f["iterations"] * f["substeps"] for f in stepped)
                          / max(sum(f["substeps"] for f in stepped), 1)),
         substeps=sum(f["substeps"] for f in stepped), wall_seconds=wall)
+
+
+HEIGHT_TOLERANCE = 0.01  # settled height within 1 % of the initial block height
+INTERIOR_COMPRESSION_TARGET = 0.005  # interior mean compression <= 0.5 %
+
+
+def tank_lines(r: TankResult) -> list[str]:
+    s = r.setup
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "MISSED"
+
+    mode = (f"error target {s.max_density_error:g}" if s.max_density_error is not None
+            else f"{s.iterations} iterations")
+    return [
+        f"hydrostatic tank, {s.dim}D, {s.resolution} particles deep ({r.particles} particles), "
+        f"{s.seconds:g} s, {mode}, {r.iterations:.1f} iterations per substep, "
+        f"{r.substeps} substeps, {r.wall_seconds:.1f} s wall",
+        f"  settled height / initial: {r.height_ratio:.4f} (centroid), {r.surface_ratio:.4f} "
+        f"(top layer); within {HEIGHT_TOLERANCE:.0%}: "
+        f"{verdict(abs(r.height_ratio - 1.0) <= HEIGHT_TOLERANCE)}",
+        f"  interior mean compression: {100 * r.interior_compression:.3f} % "
+        f"(<= {100 * INTERIOR_COMPRESSION_TARGET:g} %: "
+        f"{verdict(r.interior_compression <= INTERIOR_COMPRESSION_TARGET)}); whole tank mean "
+        f"{100 * r.mean_compression:.3f} %, max {100 * r.max_compression:.2f} %; "
+        f"max speed {r.max_speed:.3g} m/s",
+    ]

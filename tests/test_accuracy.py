@@ -213,6 +213,13 @@ def test_hydrostatic_tank_conserves_volume(taichi_cpu):
     assert r.max_speed < 0.5
 
 
+def test_validate_physics_tank_tiny():
+    result = CliRunner().invoke(main, ["validate-physics", "tank", "--resolution", "5"])
+    assert result.exit_code == 0, result.output
+    assert "settled height / initial" in result.stdout and "interior mean compression" in result.stdout
+    assert "MISSED" not in result.stdout
+
+
 # --------------------------------------------------------------------------- wall friction
 
 SLIDING = """
