@@ -20,7 +20,7 @@ from typing import Callable
 
 from . import __version__
 from .io.checkpoint import CHECKPOINT_DIR, Checkpoint, find_checkpoint, save_checkpoint
-from .io.lock import LOCK, LockHeld, OutputLock
+from .io.lock import LockHeld, OutputLock
 from .io.manifest import MANIFEST, Manifest
 from .io.ply import PlyExporter, frame_name
 from .layout import MAX_PARTICLES, Layout, plan_layout
@@ -269,9 +269,9 @@ class Job:
             raise OutputError(f"--out {self.out}: checkpoint {ckpt.path.name} holds "
                               f"{ckpt.state['positions'].shape[0]} particles, the scene "
                               f"{self.layout.particles}")
-        start = ckpt.frame if ckpt is not None else 0
-        write_from = gap if start == gap else max(first, start + 1)
-        return ResumePlan(first, last, ckpt, write_from, kept, previous)
+        # Frames before the gap are listed and on disk (the manifest is rewritten after each
+        # frame's atomic rename), so they stand; every frame from the gap on is re-created.
+        return ResumePlan(first, last, ckpt, gap, kept, previous)
 
     # ------------------------------------------------------------------ the run
     def run(self, progress: Callable | None = None) -> JobResult:

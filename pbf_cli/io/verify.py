@@ -51,7 +51,8 @@ def load_manifest(target: str | Path) -> tuple[Path, dict[str, Any]]:
     """(folder holding the frames, manifest data); VerifyError if missing or malformed."""
     path = manifest_path(target)
     if not path.exists():
-        what = "no manifest.json in the folder" if Path(target).is_dir() else "no such file"
+        what = ("no manifest.json in the folder" if Path(target).is_dir()
+                else "no such run folder or manifest file")
         raise VerifyError(f"{target}: {what}")
     try:
         data = Manifest.load(path)
