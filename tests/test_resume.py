@@ -365,7 +365,8 @@ def test_lock_refuses_a_second_job(tmp_path, reference, scene_file):
         assert owner["pid"] == os.getpid() and owner["host"] == socket.gethostname()
         # a second job, in another process
         proc = subprocess.run([sys.executable, "-m", "pbf_cli", "run", str(scene_file), "--out",
-                               str(out), "--resume"], capture_output=True, text=True)
+                               str(out), "--resume"], capture_output=True, text=True,
+                              timeout=120)
         assert proc.returncode == 2, proc.stderr
         assert f"in use by another pbf job (pid {os.getpid()}" in proc.stderr
         # and in this one
