@@ -56,7 +56,7 @@ def test_error_target_is_reached_and_iterations_reported(taichi_cpu):
                                                     "    max_iterations = 200\n"
                                                     "    cfl = 0.4\n    max_substeps = 32"))
     for s in stats:
-        assert 2 < s["iterations"] < 200  # the count used is reported, here a mean per substep
+        assert 2 <= s["iterations"] < 200  # the count used is reported, here a mean per substep
         assert 0.0 <= s["solver_error"] <= 0.0005 + 1e-9  # the last substep met the target
         assert s["mean_compression"] < 0.002  # measured after the frame, from the positions
     # CFL stepping: the chosen substeps obey the CFL rule at the frame-start speed.
@@ -65,6 +65,16 @@ def test_error_target_is_reached_and_iterations_reported(taichi_cpu):
         assert s["substeps"] == sim.substeps_for_frame(speed)
         assert 4 <= s["substeps"] <= 32
     assert max(s["substeps"] for s in stats) > 4
+
+
+def test_a_met_target_counts_only_the_corrections_applied(taichi_cpu):
+    """A target met at once stops after min_iterations corrections and reports exactly that:
+    the lambda pass that only measured the error is not an iteration."""
+    _, loose = run_frames(COLUMN_2D.format(solver="max_density_error = 0.5\n"
+                                                   "    min_iterations = 2"))
+    _, fixed = run_frames(COLUMN_2D.format(solver="iterations = 2"))
+    assert [s["iterations"] for s in loose] == [2.0] * len(loose)
+    assert [s["mean_compression"] for s in loose] == [s["mean_compression"] for s in fixed]
 
 
 def test_fixed_iterations_report_their_count_and_last_error(taichi_cpu):

@@ -26,7 +26,7 @@ import numpy as np
 import taichi as ti
 
 from .grid import NeighbourGrid
-from .kernels import cubic, cubic_gradient, hash_unit, poly6, spiky_gradient
+from .kernels import cubic, cubic_gradient, hash_u32, hash_unit, poly6, spiky_gradient
 from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
                     neighbour_capacity, poly6_norm, spiky_grad_norm)
 
@@ -146,7 +146,11 @@ class PBFSolver:
     # ------------------------------------------------------------------ the algorithm
     def step(self, dt: float, iterations: int, max_error: float | None = None,
              min_iterations: int = 1) -> tuple[int, float]:
-        """One substep of Algorithm 1. Returns (iterations used, last mean compression or -1)."""
+        """One substep of Algorithm 1. Returns (corrections applied, last mean compression or -1).
+
+        With an error target, each pass computes lambda and measures the mean compression; the
+        loop stops once at least `min_iterations` corrections are applied and the error is met,
+        so the last lambda pass only measures and is not counted as an iteration."""
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs, grads = self.grid.neighbours, self.grid.pair_gradients
@@ -154,13 +158,13 @@ class PBFSolver:
         for it in range(iterations):
             self.compression_sum[None] = 0
             self.compute_lambdas(nbrs, grads)
-            used = it + 1
             if max_error is not None:
                 error = self.compression_sum[None] * 1e-9 / self.n
-                if used > min_iterations and error <= max_error:
+                if used >= min_iterations and error <= max_error:
                     break
             self.compute_position_deltas(nbrs, grads)
-            self.apply_position_deltas(self.tick * 65536 + it + 1)
+            self.apply_position_deltas(self.tick, it + 1)
+            used = it + 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
             self.compute_vorticity(nbrs)
@@ -265,18 +269,24 @@ class PBFSolver:
         return self.rest_volume * density, self.rest_volume * grad
 
     @ti.func
-    def project_into_box(self, x, pid, tick):
+    def wall_jitter(self, pid, tick, iteration, axis: ti.template()):
+        """Inward jitter from a hash of (seed, iteration, particle, substep, axis): no RNG state,
+        and no wrap before 2^32 substeps."""
+        jitter = 0.0
+        if ti.static(self.jitter > 0.0):
+            seed = hash_u32(ti.u32(self.seed) ^ hash_u32(ti.u32(iteration)))
+            jitter = self.jitter * hash_unit(seed, ti.u32(pid), ti.u32(tick), ti.u32(axis))
+        return jitter
+
+    @ti.func
+    def project_into_box(self, x, pid, tick, iteration):
         """Projects a position back inside the walls, jittered inward by a counter-based hash."""
         lo, hi = self.box_lo[None], self.box_hi[None]
         for a in ti.static(range(self.dim)):
-            jitter = 0.0
-            if ti.static(self.jitter > 0.0):
-                jitter = self.jitter * hash_unit(ti.u32(self.seed), ti.u32(pid), ti.u32(tick),
-                                                 ti.u32(a))
             if x[a] < lo[a] + self.contact:
-                x[a] = lo[a] + self.contact + jitter
+                x[a] = lo[a] + self.contact + self.wall_jitter(pid, tick, iteration, a)
             if x[a] > hi[a] - self.contact:
-                x[a] = hi[a] - self.contact - jitter
+                x[a] = hi[a] - self.contact - self.wall_jitter(pid, tick, iteration, a)
         return x
 
     @ti.func
@@ -287,12 +297,12 @@ class PBFSolver:
 
     # ------------------------------------------------------------------ phases (ti.kernel)
     @ti.kernel
-    def predict_positions(self, dt: ti.f32, tick: ti.i32):
+    def predict_positions(self, dt: ti.f32, tick: ti.u32):
         g = ti.Vector(self.gravity)
         for i in range(self.n):
             self.velocities[i] += dt * g
             x = self.positions[i] + dt * self.velocities[i]
-            self.predicted[i] = self.project_into_box(x, self.ids[i], tick * 65536)
+            self.predicted[i] = self.project_into_box(x, self.ids[i], tick, 0)
 
     def reorder_particles(self, order) -> None:
         for f in (self.positions, self.predicted, self.velocities):
@@ -357,10 +367,10 @@ class PBFSolver:
             self.deltas[i] = dp
 
     @ti.kernel
-    def apply_position_deltas(self, tick: ti.i32):
+    def apply_position_deltas(self, tick: ti.u32, iteration: ti.i32):
         for i in range(self.n):
             self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
-                                                      self.ids[i], tick)
+                                                      self.ids[i], tick, iteration)
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
