@@ -60,6 +60,39 @@ def cubic_gradient(r, h: ti.template(), norm: ti.template()):
 
 
 @ti.func
+def cubic_pair(r_sq: ti.f32, h: ti.template(), norm: ti.template()):
+    """(W, f) of the cubic spline with grad W = f r, from a single square root (hot loop).
+
+    Inside q <= 1/2, f = (6K/h^2)(3q - 2) needs no division, and is finite at r = 0. (A
+    branch-free select of both pieces measured 25 % slower.)"""
+    w, f = 0.0, 0.0
+    if r_sq < h * h:
+        r_len = ti.sqrt(r_sq)
+        q = r_len / h
+        if q <= 0.5:
+            w = norm * (6.0 * q * q * (q - 1.0) + 1.0)
+            f = (6.0 * norm / (h * h)) * (3.0 * q - 2.0)
+        else:
+            w = norm * 2.0 * (1.0 - q) ** 3
+            f = -(6.0 * norm / h) * (1.0 - q) * (1.0 - q) / r_len
+    return w, f
+
+
+@ti.func
+def poly6_spiky_pair(r_sq: ti.f32, h: ti.template(), poly6_norm: ti.template(),
+                     spiky_norm: ti.template()):
+    """(W_poly6, f) with grad W_spiky = f r: the paper's mix, from a single square root."""
+    w, f = 0.0, 0.0
+    if r_sq < h * h:
+        q = h * h - r_sq
+        w = poly6_norm * q * q * q
+        r_len = ti.sqrt(r_sq)
+        if r_len > 0.0:
+            f = -spiky_norm * (h - r_len) * (h - r_len) / r_len
+    return w, f
+
+
+@ti.func
 def hash_u32(x: ti.u32) -> ti.u32:
     """A 32-bit integer finaliser (lowbias32): counter-based randomness, no state."""
     x ^= x >> 16

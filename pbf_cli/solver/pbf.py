@@ -26,7 +26,8 @@ import numpy as np
 import taichi as ti
 
 from .grid import NeighbourGrid
-from .kernels import cubic, cubic_gradient, hash_u32, hash_unit, poly6, spiky_gradient
+from .kernels import (cubic, cubic_gradient, cubic_pair, hash_u32, hash_unit, poly6,
+                      poly6_spiky_pair, spiky_gradient)
 from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
                     neighbour_capacity, poly6_norm, spiky_grad_norm)
 
@@ -205,6 +206,24 @@ class PBFSolver:
         return g
 
     @ti.func
+    def pair_terms(self, r_sq):
+        """(W, f) with grad W = f r for one pair: the hot loop's single square root."""
+        w, f = 0.0, 0.0
+        if ti.static(self.use_cubic):
+            w, f = cubic_pair(r_sq, self.h, self.cubic_norm)
+        else:
+            w, f = poly6_spiky_pair(r_sq, self.h, self.poly6_norm, self.spiky_norm)
+        return w, f
+
+    @ti.func
+    def pair_gradient(self, i, j, r, factor):
+        """grad W = factor r; coincident pairs get a hashed, antisymmetric direction instead."""
+        g = factor * r
+        if r.norm_sqr() < (1e-6 * self.h) ** 2:
+            g = -self.tie_gradient * self.tie_direction(i, j)
+        return g
+
+    @ti.func
     def kernel(self, r) -> ti.f32:
         """W(r) of the density estimate (eq. 2): cubic spline, or the paper's poly6."""
         w = 0.0
@@ -336,9 +355,11 @@ class PBFSolver:
             for k in range(self.grid.neighbour_count[i]):
                 j = nbrs[i * capacity + k]
                 r = xi - self.predicted[j]
-                density += self.rest_volume * self.kernel(r)
-                g = self.rest_volume * self.gradient(i, j, r)
-                grads[i * capacity + k] = g
+                w, factor = self.pair_terms(r.norm_sqr())
+                factor *= self.rest_volume
+                density += self.rest_volume * w
+                g = self.pair_gradient(i, j, r, factor)
+                grads[i * capacity + k] = g  # reused by this iteration's position deltas
                 grad_i += g
                 grad_sq += g.norm_sqr()
             constraint = ti.max(density - 1.0, 0.0)
