@@ -103,6 +103,7 @@ class PBFSolver:
         self.grid = NeighbourGrid(dim, n, model.h, domain_min,
                                   [b - a for a, b in zip(domain_min, domain_max)],
                                   capacity=neighbour_capacity(model.rest_neighbours))
+        self._walls = None
         self.set_walls(domain_min, domain_max)
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
@@ -115,8 +116,10 @@ class PBFSolver:
         self.ids.from_numpy(np.ascontiguousarray(ids, dtype=np.int32))
 
     def set_walls(self, lo, hi) -> None:
-        self.box_lo[None] = [float(x) for x in lo]
-        self.box_hi[None] = [float(x) for x in hi]
+        walls = (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+        if walls != self._walls:  # a field write from Python costs a launch: only on a change
+            self.box_lo[None], self.box_hi[None] = walls
+            self._walls = walls
 
     def state(self) -> dict[str, np.ndarray]:
         """Positions, velocities and density ratios in particle-id order (float32)."""
@@ -157,14 +160,12 @@ class PBFSolver:
         nbrs, grads = self.grid.neighbours, self.grid.pair_gradients
         used, error = 0, -1.0
         for it in range(iterations):
-            self.compression_sum[None] = 0
             self.compute_lambdas(nbrs, grads)
             if max_error is not None:
                 error = self.compression_sum[None] * 1e-9 / self.n
                 if used >= min_iterations and error <= max_error:
                     break
-            self.compute_position_deltas(nbrs, grads)
-            self.apply_position_deltas(self.tick, it + 1)
+            self.apply_position_deltas(nbrs, grads, self.tick, it + 1)
             used = it + 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -324,28 +325,29 @@ class PBFSolver:
             self.predicted[i] = self.project_into_box(x, self.ids[i], tick, 0)
 
     def reorder_particles(self, order) -> None:
-        for f in (self.positions, self.predicted, self.velocities):
-            self.gather_vector(f, order)
-        self.gather_ids(order)
+        self.reorder_by_cell(order)
+
+    @ti.func
+    def gather(self, f: ti.template(), scratch: ti.template(), order: ti.template()):
+        for k in range(self.n):
+            scratch[k] = f[order[k]]
+        for k in range(self.n):
+            f[k] = scratch[k]
 
     @ti.kernel
-    def gather_vector(self, f: ti.template(), order: ti.template()):
-        for k in range(self.n):
-            self.scratch[k] = f[order[k]]
-        for k in range(self.n):
-            f[k] = self.scratch[k]
-
-    @ti.kernel
-    def gather_ids(self, order: ti.template()):
-        for k in range(self.n):
-            self.scratch_ids[k] = self.ids[order[k]]
-        for k in range(self.n):
-            self.ids[k] = self.scratch_ids[k]
+    def reorder_by_cell(self, order: ti.template()):
+        """Particle state into cell order, in one launch (launches cost ~0.15 ms here)."""
+        self.gather(self.positions, self.scratch, order)
+        self.gather(self.predicted, self.scratch, order)
+        self.gather(self.velocities, self.scratch, order)
+        self.gather(self.ids, self.scratch_ids, order)
 
     @ti.kernel
     def compute_lambdas(self, nbrs: ti.template(), grads: ti.template()):
         """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11)."""
         capacity = ti.static(nbrs.shape[0] // self.n)
+        if ti.static(self.terms.track_error):
+            self.compression_sum[None] = 0
         for i in range(self.n):
             xi = self.predicted[i]
             density, grad_i = self.wall_terms(xi)
@@ -369,8 +371,10 @@ class PBFSolver:
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
 
     @ti.kernel
-    def compute_position_deltas(self, nbrs: ti.template(), grads: ti.template()):
-        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14)."""
+    def apply_position_deltas(self, nbrs: ti.template(), grads: ti.template(), tick: ti.u32,
+                              iteration: ti.i32):
+        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14);
+        then x_i += dp_i with the wall projection (all dp first: Jacobi)."""
         capacity = ti.static(nbrs.shape[0] // self.n)
         for i in range(self.n):
             lambda_i = self.lambdas[i]
@@ -386,9 +390,6 @@ class PBFSolver:
                     weight += self.tensile_correction(self.predicted[i] - self.predicted[j])
                 dp += weight * grads[i * capacity + k]
             self.deltas[i] = dp
-
-    @ti.kernel
-    def apply_position_deltas(self, tick: ti.u32, iteration: ti.i32):
         for i in range(self.n):
             self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
                                                       self.ids[i], tick, iteration)
