@@ -161,9 +161,10 @@ class PBFSolver:
         used, error = 0, -1.0
         for it in range(iterations):
             self.compute_lambdas(nbrs, grads)
-            if max_error is not None:
+            if max_error is not None and used >= min_iterations:
+                # Reading the sum is a sync and a launch: only where it can end the loop.
                 error = self.compression_sum[None] * 1e-9 / self.n
-                if used >= min_iterations and error <= max_error:
+                if error <= max_error:
                     break
             self.apply_position_deltas(nbrs, grads, self.tick, it + 1)
             used = it + 1
