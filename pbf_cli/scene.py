@@ -196,6 +196,11 @@ class _Table:
         if not isinstance(data, dict):
             raise SceneError(src, path, f"expected a table, got {_kind(data)}")
         self.data = dict(data)
+        self.known: list[str] = []  # every key the schema asked for, for the unknown-key error
+
+    def _know(self, name: str) -> None:
+        if name not in self.known:
+            self.known.append(name)
 
     def key(self, name: str) -> str:
         return f"{self.path}.{name}" if self.path else name
@@ -204,17 +209,21 @@ class _Table:
         return SceneError(self.src, self.key(name), message)
 
     def has(self, name: str) -> bool:
+        self._know(name)
         return name in self.data
 
     def raw(self, name: str, default: Any = None) -> Any:
+        self._know(name)
         return self.data.pop(name, default)
 
     def table(self, name: str) -> "_Table | None":
+        self._know(name)
         if name not in self.data:
             return None
         return _Table(self.src, self.key(name), self.data.pop(name))
 
     def int(self, name: str, default: Any = ..., lo: int | None = None, hi: int | None = None):
+        self._know(name)
         if name not in self.data:
             return self._default(name, default, "an integer")
         v = self.data.pop(name)
@@ -224,6 +233,7 @@ class _Table:
         return v
 
     def float(self, name: str, default: Any = ..., lo=None, hi=None, lo_open=False):
+        self._know(name)
         if name not in self.data:
             return self._default(name, default, "a number")
         v = _number(self, name, self.data.pop(name))
@@ -231,6 +241,7 @@ class _Table:
         return v
 
     def bool(self, name: str, default: Any = ...):
+        self._know(name)
         if name not in self.data:
             return self._default(name, default, "true or false")
         v = self.data.pop(name)
@@ -239,6 +250,7 @@ class _Table:
         return v
 
     def str(self, name: str, default: Any = ..., choices: tuple[str, ...] | None = None):
+        self._know(name)
         if name not in self.data:
             return self._default(name, default, "a string")
         v = self.data.pop(name)
@@ -249,6 +261,7 @@ class _Table:
         return v
 
     def vector(self, name: str, length: int, default: Any = ...) -> tuple[float, ...]:
+        self._know(name)
         if name not in self.data:
             return self._default(name, default, f"a list of {length} numbers")
         v = self.data.pop(name)
@@ -266,7 +279,8 @@ class _Table:
     def done(self) -> None:
         if self.data:
             name = sorted(self.data)[0]
-            raise self.error(name, "unknown key (check the spelling; see `pbf validate --help`)")
+            known = ", ".join(self.known) if self.known else "none"
+            raise self.error(name, f"unknown key (check the spelling); known keys here: {known}")
 
 
 def _kind(v: Any) -> str:
@@ -331,6 +345,12 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     except tomllib.TOMLDecodeError as e:
         raise SceneError(src, "", f"TOML syntax error: {e}") from None
     root = _Table(src, "", data)
+    # A misspelt table is reported as such, not as the missing table it was meant to be.
+    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output"]
+    for name in data:
+        if name not in root.known:
+            raise root.error(name, "unknown key (check the spelling); known tables: "
+                                   + ", ".join(root.known))
 
     t = root.table("scene") or _Table(src, "scene", {})
     info = SceneInfo(

@@ -236,3 +236,20 @@ def test_keyframes_interpolate_linearly_and_repeat():
     once = dataclasses.replace(p, repeat=False)
     assert wall_position(once, 3.0) == pytest.approx(1.6)  # holds the last keyframe
     assert extent(p) == (1.1, 1.6)
+
+
+def test_an_unknown_key_names_the_keys_that_table_knows():
+    text = ("[scene]\ndimension = 2\n[domain]\nmin = [0, 0]\nmax = [1, 1]\n[fluid]\n"
+            "spacing = 0.1\n[[fluid.block]]\nmin = [0, 0]\nmax = [0.5, 0.5]\n"
+            "[solver]\nsubstep = 4\n")
+    with pytest.raises(SceneError) as e:
+        parse_scene(text, "s.toml")
+    assert e.value.key == "solver.substep"
+    assert "substeps" in e.value.message and "iterations" in e.value.message
+
+
+def test_a_misspelt_table_is_unknown_not_missing():
+    with pytest.raises(SceneError) as e:
+        parse_scene("[scene]\ndimension = 2\n[domian]\nmin = [0, 0]\n", "s.toml")
+    assert e.value.key == "domian"
+    assert "unknown key" in e.value.message and "domain" in e.value.message
