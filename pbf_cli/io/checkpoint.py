@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from .ply import write_atomic
+
 CHECKPOINT_DIR = "checkpoint"
 FORMAT = 1
 KEEP = 2  # the newest checkpoints kept; older ones are deleted after a successful write
@@ -81,16 +83,7 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
         "density_ratio": np.ascontiguousarray(state["density_ratio"], dtype=np.float32),
     }
     path = d / checkpoint_name(frame)
-    tmp = d / f".{path.name}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda f: np.savez(f, **arrays))
     _fsync_dir(d)
     for _, old in list_checkpoints(out)[KEEP:]:
         old.unlink(missing_ok=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import os
 from pathlib import Path
+from typing import BinaryIO, Callable
 
 import numpy as np
 import trimesh
@@ -30,12 +31,17 @@ def encode_ply(positions: np.ndarray, attributes: dict[str, np.ndarray]) -> byte
     return mesh.export(file_type="ply", encoding="binary")
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary name in the same folder, then rename: never a truncated file."""
+def write_atomic(path: Path, data: bytes | Callable[[BinaryIO], None]) -> None:
+    """Write to a temporary name in the same folder, then rename: never a truncated file.
+
+    `data` is the bytes, or a function that writes them to the open file (np.savez)."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
-            f.write(data)
+            if callable(data):
+                data(f)
+            else:
+                f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
