@@ -404,18 +404,6 @@ class Job:
             raise WriteFailed(e.errno, f"cannot write {MANIFEST}: {e.strerror or e}") from None
 
 
-def run_job(scene: Scene, out: Path, layout: Layout, progress: Callable | None = None,
-            **options) -> JobResult:
-    """Simulate the scene into `out` (checked by prepare_output; Taichi initialised). Without
-    options this replaces what the folder held, as before; options are Job's (first, last,
-    resume, on_event)."""
-    options.setdefault("overwrite", not options.get("resume", False))
-    with Job(scene, out, layout, **options) as job:
-        if job.finished:
-            return JobResult(0, layout.particles, 0.0, 0, job.first, job.last)
-        return job.run(progress)
-
-
 _FRAME = re.compile(r"^frame_\d+\.ply$")
 _TEMPORARY = re.compile(r"^\..+\.tmp\d+$")
 

@@ -25,7 +25,3 @@ def frame_metrics(state: dict[str, np.ndarray], model, rest_density: float, dt: 
         "kinetic_energy": float(0.5 * mass * speed_sq.sum()),
     }
 
-
-def front_position(positions: np.ndarray, axis: int = 0, quantile: float = 0.999) -> float:
-    """Leading edge of the fluid along `axis`, robust to a few stray splash particles."""
-    return float(np.quantile(positions[:, axis], quantile))

@@ -49,9 +49,6 @@ class NeighbourGrid:
         self._tree = builder.finalize()
         self.capacity = capacity
 
-    def memory_bytes(self) -> int:
-        return 4 * (self.n * (4 + (1 + self.dim) * self.capacity) + 2 * self.table_size)
-
     @ti.func
     def cell_of(self, x):
         c = ti.Vector.zero(ti.i32, self.dim)
