@@ -50,9 +50,9 @@ def main() -> None:
         timed("reorder_by_cell", s.reorder_by_cell, grid.order)
         timed("find_neighbours", grid.find_neighbours, s.predicted, grid.neighbours)
         for it in range(iterations):
-            timed("compute_lambdas", s.compute_lambdas, grid.neighbours, grid.pair_gradients)
-            timed("apply_position_deltas", s.apply_position_deltas, grid.neighbours,
-                  grid.pair_gradients, s.tick, it + 1)
+            timed("compute_lambdas", s.compute_lambdas, grid.neighbours)
+            timed("apply_position_deltas", s.apply_position_deltas, grid.neighbours, s.tick,
+                  it + 1)
         timed("update_velocities", s.update_velocities, dt)
         timed("commit_positions", s.commit_positions)
         s.tick += 1

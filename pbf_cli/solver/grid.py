@@ -18,6 +18,9 @@ import taichi as ti
 from .model import cell_table_size
 
 
+LANES = 8  # neighbour lists are read in whole vectors of this many slots (AVX2, f32)
+
+
 @ti.data_oriented
 class NeighbourGrid:
     def __init__(self, dim: int, n: int, h: float, origin, extent, capacity: int):
@@ -39,13 +42,12 @@ class NeighbourGrid:
     def _allocate(self, capacity: int) -> None:
         if self._tree is not None:
             self._tree.destroy()
+        # Whole vector widths: the solver's loops run to the count rounded up to LANES and
+        # read (then mask out) the slots past the count.
+        capacity = -(-capacity // LANES) * LANES
         builder = ti.FieldsBuilder()
         self.neighbours = ti.field(ti.i32)
-        # grad W of each listed pair, written by compute_lambdas and reused by the position
-        # deltas of the same iteration (positions do not move in between): measured 3x faster
-        # than recomputing it there from gathered positions.
-        self.pair_gradients = ti.Vector.field(self.dim, ti.f32)
-        builder.dense(ti.i, self.n * capacity).place(self.neighbours, self.pair_gradients)
+        builder.dense(ti.i, self.n * capacity).place(self.neighbours)
         self._tree = builder.finalize()
         self.capacity = capacity
 

@@ -61,34 +61,30 @@ def cubic_gradient(r, h: ti.template(), norm: ti.template()):
 
 @ti.func
 def cubic_pair(r_sq: ti.f32, h: ti.template(), norm: ti.template()):
-    """(W, f) of the cubic spline with grad W = f r, from a single square root (hot loop).
+    """(W, f) of the cubic spline with grad W = f r, from a single square root; zero for r >= h.
 
-    Inside q <= 1/2, f = (6K/h^2)(3q - 2) needs no division, and is finite at r = 0. (A
-    branch-free select of both pieces measured 25 % slower.)"""
-    w, f = 0.0, 0.0
-    if r_sq < h * h:
-        r_len = ti.sqrt(r_sq)
-        q = r_len / h
-        if q <= 0.5:
-            w = norm * (6.0 * q * q * (q - 1.0) + 1.0)
-            f = (6.0 * norm / (h * h)) * (3.0 * q - 2.0)
-        else:
-            w = norm * 2.0 * (1.0 - q) ** 3
-            f = -(6.0 * norm / h) * (1.0 - q) * (1.0 - q) / r_len
+    Branch-free (both pieces evaluated, one selected) so that a loop over a neighbour list
+    vectorises. Inside q <= 1/2, f = (6K/h^2)(3q - 2) needs no division and is finite at r = 0."""
+    r_len = ti.sqrt(r_sq)
+    q = r_len * (1.0 / h)
+    a = ti.max(1.0 - q, 0.0)
+    inner = q <= 0.5
+    w = norm * ti.select(inner, 6.0 * q * q * (q - 1.0) + 1.0, 2.0 * a * a * a)
+    f = ti.select(inner, (6.0 * norm / (h * h)) * (3.0 * q - 2.0),
+                  -(6.0 * norm / h) * a * a / ti.max(r_len, 1e-30))
     return w, f
 
 
 @ti.func
 def poly6_spiky_pair(r_sq: ti.f32, h: ti.template(), poly6_norm: ti.template(),
                      spiky_norm: ti.template()):
-    """(W_poly6, f) with grad W_spiky = f r: the paper's mix, from a single square root."""
-    w, f = 0.0, 0.0
-    if r_sq < h * h:
-        q = h * h - r_sq
-        w = poly6_norm * q * q * q
-        r_len = ti.sqrt(r_sq)
-        if r_len > 0.0:
-            f = -spiky_norm * (h - r_len) * (h - r_len) / r_len
+    """(W_poly6, f) with grad W_spiky = f r: the paper's mix, one square root, branch-free.
+    f = 0 at r = 0, where the spiky gradient has no direction."""
+    d = ti.max(h * h - r_sq, 0.0)
+    w = poly6_norm * d * d * d
+    r_len = ti.sqrt(r_sq)
+    s = ti.max(h - r_len, 0.0)
+    f = ti.select(r_len > 0.0, -spiky_norm * s * s / ti.max(r_len, 1e-30), 0.0)
     return w, f
 
 

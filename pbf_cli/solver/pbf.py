@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .grid import NeighbourGrid
+from .grid import LANES, NeighbourGrid
 from .kernels import (cubic, cubic_gradient, cubic_pair, hash_u32, hash_unit, poly6,
                       poly6_spiky_pair, spiky_gradient)
 from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
@@ -157,16 +157,16 @@ class PBFSolver:
         so the last lambda pass only measures and is not counted as an iteration."""
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
-        nbrs, grads = self.grid.neighbours, self.grid.pair_gradients
+        nbrs = self.grid.neighbours
         used, error = 0, -1.0
         for it in range(iterations):
-            self.compute_lambdas(nbrs, grads)
+            self.compute_lambdas(nbrs)
             if max_error is not None and used >= min_iterations:
                 # Reading the sum is a sync and a launch: only where it can end the loop.
                 error = self.compression_sum[None] * 1e-9 / self.n
                 if error <= max_error:
                     break
-            self.apply_position_deltas(nbrs, grads, self.tick, it + 1)
+            self.apply_position_deltas(nbrs, self.tick, it + 1)
             used = it + 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -197,14 +197,15 @@ class PBFSolver:
 
     @ti.func
     def gradient(self, i, j, r):
-        """Spiky gradient of pair (i, j); coincident pairs get a hashed, antisymmetric direction."""
+        """grad W of pair (i, j) (cubic, or the paper's spiky); coincident pairs get a hashed,
+        antisymmetric direction."""
         g = ti.zero(r)
         if ti.static(self.use_cubic):
             g = cubic_gradient(r, self.h, self.cubic_norm)
         else:
             g = spiky_gradient(r, self.h, self.spiky_norm)
-        if r.norm_sqr() < (1e-6 * self.h) ** 2:
-            g = -self.tie_gradient * self.tie_direction(i, j)
+        if self.is_tie(r.norm_sqr()):
+            g = self.tie_gradient_of(i, j)
         return g
 
     @ti.func
@@ -218,12 +219,25 @@ class PBFSolver:
         return w, f
 
     @ti.func
-    def pair_gradient(self, i, j, r, factor):
-        """grad W = factor r; coincident pairs get a hashed, antisymmetric direction instead."""
-        g = factor * r
-        if r.norm_sqr() < (1e-6 * self.h) ** 2:
-            g = -self.tie_gradient * self.tie_direction(i, j)
-        return g
+    def neighbour_slot(self, nbrs: ti.template(), i, k, count):
+        """Slot k of i's list, read in whole vectors: past the count it stands for i itself,
+        and `live` is False so that the caller masks it out."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        live = k < count
+        return ti.select(live, nbrs[i * capacity + k], i), live
+
+    @ti.func
+    def padded(self, count):
+        return (count + LANES - 1) // LANES * LANES
+
+    @ti.func
+    def is_tie(self, r_sq):
+        """Exactly (or all but) coincident: grad W has no direction there."""
+        return r_sq < (1e-6 * self.h) ** 2
+
+    @ti.func
+    def tie_gradient_of(self, i, j):
+        return -self.tie_gradient * self.tie_direction(i, j)
 
     @ti.func
     def kernel(self, r) -> ti.f32:
@@ -311,9 +325,9 @@ class PBFSolver:
         return x
 
     @ti.func
-    def tensile_correction(self, r):
-        """s_corr = -k (W(r) / W(dq))^n (eq. 13)."""
-        ratio = self.kernel(r) / self.tensile_ref
+    def tensile_correction(self, w):
+        """s_corr = -k (W(r) / W(dq))^n (eq. 13), from the pair's W."""
+        ratio = w / self.tensile_ref
         return -self.terms.tensile_k * self.tensile_scale * ratio ** ti.static(self.terms.tensile_n)
 
     # ------------------------------------------------------------------ phases (ti.kernel)
@@ -344,52 +358,84 @@ class PBFSolver:
         self.gather(self.ids, self.scratch_ids, order)
 
     @ti.kernel
-    def compute_lambdas(self, nbrs: ti.template(), grads: ti.template()):
-        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11)."""
-        capacity = ti.static(nbrs.shape[0] // self.n)
+    def compute_lambdas(self, nbrs: ti.template()):
+        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11).
+
+        The loop over the list is branch-free and stores nothing, so LLVM vectorises it (8
+        lanes): that halved this pass, and recomputing grad W in the position deltas then
+        costs no more than caching it per pair did. Coincident pairs are rare and are added
+        by a scalar loop afterwards."""
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
         for i in range(self.n):
             xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
             density, grad_i = self.wall_terms(xi)
             self.wall_gradients[i] = grad_i
             density += self.self_density
-            grad_sq = 0.0
-            for k in range(self.grid.neighbour_count[i]):
-                j = nbrs[i * capacity + k]
+            grad_sq, ties = 0.0, 0
+            for k in range(self.padded(count)):
+                j, live = self.neighbour_slot(nbrs, i, k, count)
                 r = xi - self.predicted[j]
-                w, factor = self.pair_terms(r.norm_sqr())
-                factor *= self.rest_volume
-                density += self.rest_volume * w
-                g = self.pair_gradient(i, j, r, factor)
-                grads[i * capacity + k] = g  # reused by this iteration's position deltas
+                r_sq = r.norm_sqr()
+                w, f = self.pair_terms(r_sq)
+                tie = self.is_tie(r_sq)
+                density += ti.select(live, self.rest_volume * w, 0.0)
+                g = ti.select(live, ti.select(tie, 0.0, self.rest_volume * f), 0.0) * r
                 grad_i += g
                 grad_sq += g.norm_sqr()
+                ties += ti.select(live, ti.select(tie, 1, 0), 0)
+            if ties > 0:
+                for k in range(count):
+                    j, _ = self.neighbour_slot(nbrs, i, k, count)
+                    if self.is_tie((xi - self.predicted[j]).norm_sqr()):
+                        g = self.tie_gradient_of(i, j)
+                        grad_i += g
+                        grad_sq += g.norm_sqr()
             constraint = ti.max(density - 1.0, 0.0)
             self.density_ratio[i] = density
             self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
             if ti.static(self.terms.track_error):
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
 
+    @ti.func
+    def pair_weight(self, i, j, w):
+        """lambda_i + lambda_j (+ s_corr) of eq. 12/14."""
+        weight = self.lambdas[i] + self.lambdas[j]
+        if ti.static(self.use_tensile):
+            weight += self.tensile_correction(w)
+        return weight
+
     @ti.kernel
-    def apply_position_deltas(self, nbrs: ti.template(), grads: ti.template(), tick: ti.u32,
-                              iteration: ti.i32):
+    def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32):
         """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14);
-        then x_i += dp_i with the wall projection (all dp first: Jacobi)."""
-        capacity = ti.static(nbrs.shape[0] // self.n)
+        then x_i += dp_i with the wall projection (all dp first: Jacobi). Vectorised like
+        compute_lambdas, grad W recomputed from the same positions."""
         for i in range(self.n):
-            lambda_i = self.lambdas[i]
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
             # Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
             # lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably
             # pumped energy into a resting 3D tank; the half-spacing contact clamp keeps the
             # bottom row where the lattice puts it instead.
-            dp = lambda_i * self.wall_gradients[i]
-            for k in range(self.grid.neighbour_count[i]):
-                j = nbrs[i * capacity + k]
-                weight = lambda_i + self.lambdas[j]
-                if ti.static(self.use_tensile):
-                    weight += self.tensile_correction(self.predicted[i] - self.predicted[j])
-                dp += weight * grads[i * capacity + k]
+            dp = self.lambdas[i] * self.wall_gradients[i]
+            ties = 0
+            for k in range(self.padded(count)):
+                j, live = self.neighbour_slot(nbrs, i, k, count)
+                r = xi - self.predicted[j]
+                r_sq = r.norm_sqr()
+                w, f = self.pair_terms(r_sq)
+                tie = self.is_tie(r_sq)
+                scale = ti.select(live, ti.select(tie, 0.0, self.rest_volume * f), 0.0)
+                dp += scale * self.pair_weight(i, j, w) * r
+                ties += ti.select(live, ti.select(tie, 1, 0), 0)
+            if ties > 0:
+                for k in range(count):
+                    j, _ = self.neighbour_slot(nbrs, i, k, count)
+                    r_sq = (xi - self.predicted[j]).norm_sqr()
+                    if self.is_tie(r_sq):
+                        w, _ = self.pair_terms(r_sq)
+                        dp += self.pair_weight(i, j, w) * self.tie_gradient_of(i, j)
             self.deltas[i] = dp
         for i in range(self.n):
             self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
