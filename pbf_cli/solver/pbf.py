@@ -379,17 +379,16 @@ class PBFSolver:
                 r = xi - self.predicted[j]
                 r_sq = r.norm_sqr()
                 w, f = self.pair_terms(r_sq)
-                tie = self.is_tie(r_sq)
                 density += ti.select(live, self.rest_volume * w, 0.0)
-                g = ti.select(live, ti.select(tie, 0.0, self.rest_volume * f), 0.0) * r
+                g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
                 grad_i += g
                 grad_sq += g.norm_sqr()
-                ties += ti.select(live, ti.select(tie, 1, 0), 0)
+                ties += self.live_tie(r_sq, live)
             if ties > 0:
                 for k in range(count):
                     j, _ = self.neighbour_slot(nbrs, i, k, count)
                     if self.is_tie((xi - self.predicted[j]).norm_sqr()):
-                        g = self.tie_gradient_of(i, j)
+                        g = self.rest_volume * self.tie_gradient_of(i, j)
                         grad_i += g
                         grad_sq += g.norm_sqr()
             constraint = ti.max(density - 1.0, 0.0)
@@ -425,17 +424,17 @@ class PBFSolver:
                 r = xi - self.predicted[j]
                 r_sq = r.norm_sqr()
                 w, f = self.pair_terms(r_sq)
-                tie = self.is_tie(r_sq)
-                scale = ti.select(live, ti.select(tie, 0.0, self.rest_volume * f), 0.0)
-                dp += scale * self.pair_weight(i, j, w) * r
-                ties += ti.select(live, ti.select(tie, 1, 0), 0)
+                g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
+                dp += self.pair_weight(i, j, w) * g
+                ties += self.live_tie(r_sq, live)
             if ties > 0:
                 for k in range(count):
                     j, _ = self.neighbour_slot(nbrs, i, k, count)
                     r_sq = (xi - self.predicted[j]).norm_sqr()
                     if self.is_tie(r_sq):
                         w, _ = self.pair_terms(r_sq)
-                        dp += self.pair_weight(i, j, w) * self.tie_gradient_of(i, j)
+                        dp += self.pair_weight(i, j, w) * self.rest_volume * \
+                            self.tie_gradient_of(i, j)
             self.deltas[i] = dp
         for i in range(self.n):
             self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
@@ -463,34 +462,74 @@ class PBFSolver:
                 v[a] = normal
         return v
 
+    @ti.func
+    def live_gradient(self, r, r_sq, f, live):
+        """grad W = f r on a live slot of a non-coincident pair, else zero (the vector loops;
+        coincident pairs are added by a scalar loop after them)."""
+        return ti.select(live, ti.select(self.is_tie(r_sq), 0.0, f), 0.0) * r
+
+    @ti.func
+    def live_tie(self, r_sq, live):
+        return ti.select(live, ti.select(self.is_tie(r_sq), 1, 0), 0)
+
+    @ti.func
+    def omega_term(self, i, j, g):
+        """V_j v_ij x grad_j W_ij (eq. 15), grad_j W_ij = -g; a scalar (z) in 2D."""
+        v_ij = self.velocities[j] - self.velocities[i]
+        w = self.rest_volume / ti.max(self.density_ratio[j], 1e-3)
+        term = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
+        if ti.static(self.dim == 3):
+            term = w * v_ij.cross(-g)
+        else:
+            term[0] = w * (v_ij[0] * -g[1] - v_ij[1] * -g[0])
+        return term
+
     @ti.kernel
     def compute_vorticity(self, nbrs: ti.template()):
-        """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15); a scalar (z) in 2D."""
-        capacity = ti.static(nbrs.shape[0] // self.n)
+        """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15); vectorised like compute_lambdas."""
         for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
             omega = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
-            for k in range(self.grid.neighbour_count[i]):
-                j = nbrs[i * capacity + k]
-                v_ij = self.velocities[j] - self.velocities[i]
-                g = self.gradient(i, j, self.predicted[i] - self.predicted[j])
-                w = self.rest_volume / ti.max(self.density_ratio[j], 1e-3)
-                if ti.static(self.dim == 3):
-                    omega += w * v_ij.cross(-g)
-                else:
-                    omega[0] += w * (v_ij[0] * -g[1] - v_ij[1] * -g[0])
+            ties = 0
+            for k in range(self.padded(count)):
+                j, live = self.neighbour_slot(nbrs, i, k, count)
+                r = xi - self.predicted[j]
+                r_sq = r.norm_sqr()
+                _, f = self.pair_terms(r_sq)
+                omega += self.omega_term(i, j, self.live_gradient(r, r_sq, f, live))
+                ties += self.live_tie(r_sq, live)
+            if ties > 0:
+                for k in range(count):
+                    j, _ = self.neighbour_slot(nbrs, i, k, count)
+                    if self.is_tie((xi - self.predicted[j]).norm_sqr()):
+                        omega += self.omega_term(i, j, self.tie_gradient_of(i, j))
             self.vorticity[i] = omega
+
+    @ti.func
+    def eta_term(self, j, g):
+        return self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * self.vorticity[j].norm() * g
 
     @ti.kernel
     def apply_vorticity_confinement(self, nbrs: ti.template(), dt: ti.f32):
         """f_i = epsilon (N x omega_i), N = eta/|eta|, eta = grad |omega| (eq. 16)."""
-        capacity = ti.static(nbrs.shape[0] // self.n)
         for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
             eta = ti.Vector.zero(ti.f32, self.dim)
-            for k in range(self.grid.neighbour_count[i]):
-                j = nbrs[i * capacity + k]
-                g = self.gradient(i, j, self.predicted[i] - self.predicted[j])
-                eta += self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * \
-                    self.vorticity[j].norm() * g
+            ties = 0
+            for k in range(self.padded(count)):
+                j, live = self.neighbour_slot(nbrs, i, k, count)
+                r = xi - self.predicted[j]
+                r_sq = r.norm_sqr()
+                _, f = self.pair_terms(r_sq)
+                eta += self.eta_term(j, self.live_gradient(r, r_sq, f, live))
+                ties += self.live_tie(r_sq, live)
+            if ties > 0:
+                for k in range(count):
+                    j, _ = self.neighbour_slot(nbrs, i, k, count)
+                    if self.is_tie((xi - self.predicted[j]).norm_sqr()):
+                        eta += self.eta_term(j, self.tie_gradient_of(i, j))
             if eta.norm() > 1e-9:
                 big_n = eta / eta.norm()
                 omega = self.vorticity[i]
@@ -507,15 +546,17 @@ class PBFSolver:
 
     @ti.kernel
     def apply_xsph_viscosity(self, nbrs: ti.template()):
-        """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted)."""
-        capacity = ti.static(nbrs.shape[0] // self.n)
+        """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted); vectorised."""
         for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
             dv = ti.Vector.zero(ti.f32, self.dim)
-            for k in range(self.grid.neighbour_count[i]):
-                j = nbrs[i * capacity + k]
-                w = self.kernel(self.predicted[i] - self.predicted[j])
-                dv += self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w * \
-                    (self.velocities[j] - self.velocities[i])
+            for k in range(self.padded(count)):
+                j, live = self.neighbour_slot(nbrs, i, k, count)
+                w, _ = self.pair_terms((xi - self.predicted[j]).norm_sqr())
+                weight = ti.select(live, self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w,
+                                   0.0)
+                dv += weight * (self.velocities[j] - self.velocities[i])
             self.deltas[i] = self.terms.viscosity_c * dv
         for i in range(self.n):
             self.velocities[i] += self.deltas[i]
@@ -527,12 +568,13 @@ class PBFSolver:
 
     @ti.kernel
     def compute_densities(self, nbrs: ti.template()):
-        capacity = ti.static(nbrs.shape[0] // self.n)
         for i in range(self.n):
             xi = self.positions[i]
+            count = self.grid.neighbour_count[i]
             density, _ = self.wall_terms(xi)
             density += self.self_density
-            for k in range(self.grid.neighbour_count[i]):
-                j = nbrs[i * capacity + k]
-                density += self.rest_volume * self.kernel(xi - self.positions[j])
+            for k in range(self.padded(count)):
+                j, live = self.neighbour_slot(nbrs, i, k, count)
+                w, _ = self.pair_terms((xi - self.positions[j]).norm_sqr())
+                density += ti.select(live, self.rest_volume * w, 0.0)
             self.density_ratio[i] = density
