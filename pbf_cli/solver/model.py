@@ -152,7 +152,8 @@ def estimate_memory(dim: int, n: int, spacing: float, kernel_ratio: float,
     rest = len(lattice_offsets(dim, spacing, h)) - 1
     cells = math.prod(max(int(math.ceil(s / h)), 1) for s in domain_size)
     _, slots = cell_table_size(n, cells)
-    per_particle = 4 * (6 * dim + 8 + (1 + dim) * neighbour_capacity(rest) + (3 if vorticity else 0))
+    list_slots = -(-neighbour_capacity(rest) // 8) * 8  # whole vectors (grid.LANES)
+    per_particle = 4 * (6 * dim + 8 + list_slots + (3 if vorticity else 0))
     host = 8 * n * (3 * dim + 4)  # NumPy copies of a frame (float64 worst case) and its PLY
     return int(n * per_particle + 8 * slots + host + 64 * 2**20)
 
