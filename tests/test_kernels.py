@@ -198,7 +198,8 @@ def test_taichi_cubic_matches_numpy(taichi_cpu, dim):
 
 
 def test_solver_gradient_is_antisymmetric_for_coincident_particles(taichi_cpu):
-    """Coincident particles get a hashed direction; swapping the pair must negate it."""
+    """grad W of a pair as the solver's loops form it: f r from pair_terms, or for coincident
+    particles a hashed direction; swapping the pair must negate it."""
     import taichi as ti
 
     from pbf_cli.runner import Simulation
@@ -210,12 +211,20 @@ def test_solver_gradient_is_antisymmetric_for_coincident_particles(taichi_cpu):
     g_ij = ti.Vector.field(2, ti.f32, pairs)
     g_ji = ti.Vector.field(2, ti.f32, pairs)
 
+    @ti.func
+    def gradient(i, j, r):
+        _, f = solver.pair_terms(r.norm_sqr())
+        g = f * r
+        if solver.is_tie(r.norm_sqr()):
+            g = solver.tie_gradient_of(i, j)
+        return g
+
     @ti.kernel
     def evaluate():
         for k in range(pairs):
             i, j = k, k + 60
-            g_ij[k] = solver.gradient(i, j, r_in[k])
-            g_ji[k] = solver.gradient(j, i, -r_in[k])
+            g_ij[k] = gradient(i, j, r_in[k])
+            g_ji[k] = gradient(j, i, -r_in[k])
 
     rng = np.random.default_rng(1)
     r = rng.uniform(-0.5, 0.5, size=(pairs, 2)) * sim.model.h

@@ -16,6 +16,9 @@ Choices that differ from the paper, and why:
   the paper's poly6/spiky mix is `"poly6_spiky"`. With the mix, grad C is not the gradient of
   C, and a resting tank keeps boiling (README, "Kernel choice").
 - Particles are reordered by cell every substep (better locality, fixed neighbour order).
+- The loops over neighbour lists are branch-free and store nothing, so LLVM vectorises them;
+  W and grad W are recomputed in each pass rather than cached per pair, because a store in
+  the loop keeps it scalar (README, "Performance").
 """
 
 
@@ -26,8 +29,7 @@ import numpy as np
 import taichi as ti
 
 from .grid import LANES, NeighbourGrid
-from .kernels import (cubic, cubic_gradient, cubic_pair, hash_u32, hash_unit, poly6,
-                      poly6_spiky_pair, spiky_gradient)
+from .kernels import cubic_pair, hash_u32, hash_unit, poly6_spiky_pair
 from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
                     neighbour_capacity, poly6_norm, spiky_grad_norm)
 
@@ -196,19 +198,6 @@ class PBFSolver:
         return d
 
     @ti.func
-    def gradient(self, i, j, r):
-        """grad W of pair (i, j) (cubic, or the paper's spiky); coincident pairs get a hashed,
-        antisymmetric direction."""
-        g = ti.zero(r)
-        if ti.static(self.use_cubic):
-            g = cubic_gradient(r, self.h, self.cubic_norm)
-        else:
-            g = spiky_gradient(r, self.h, self.spiky_norm)
-        if self.is_tie(r.norm_sqr()):
-            g = self.tie_gradient_of(i, j)
-        return g
-
-    @ti.func
     def pair_terms(self, r_sq):
         """(W, f) with grad W = f r for one pair: the hot loop's single square root."""
         w, f = 0.0, 0.0
@@ -238,16 +227,6 @@ class PBFSolver:
     @ti.func
     def tie_gradient_of(self, i, j):
         return -self.tie_gradient * self.tie_direction(i, j)
-
-    @ti.func
-    def kernel(self, r) -> ti.f32:
-        """W(r) of the density estimate (eq. 2): cubic spline, or the paper's poly6."""
-        w = 0.0
-        if ti.static(self.use_cubic):
-            w = cubic(r.norm(), self.h, self.cubic_norm)
-        else:
-            w = poly6(r.norm_sqr(), self.h, self.poly6_norm)
-        return w
 
     @ti.func
     def wall_lookup(self, row, rho):
