@@ -47,14 +47,15 @@ def bench_scene(path: str | Path, substeps: int = 20) -> dict:
     speed = float(np.sqrt((state["velocities"] ** 2).sum(axis=1).max(initial=0.0)))
     sim.advance_frame(speed)  # warm-up: compiles every kernel the scene uses
     ti.sync()
-    done, iterations = 0, 0.0
+    done, iterations, solver_errors = 0, 0.0, []
     t0 = time.perf_counter()
     while done < substeps:
         state = sim.state()
         speed = float(np.sqrt((state["velocities"] ** 2).sum(axis=1).max(initial=0.0)))
-        used, mean_iterations, _ = sim.advance_frame(speed)
+        used, mean_iterations, error = sim.advance_frame(speed)
         done += used
         iterations += mean_iterations * used
+        solver_errors.append(error)
     ti.sync()
     wall = time.perf_counter() - t0
     state = sim.state()
@@ -69,6 +70,9 @@ def bench_scene(path: str | Path, substeps: int = 20) -> dict:
         "particle_iterations_per_s": sim.n * iterations / wall,
         "mean_compression": stats["mean_compression"],
         "max_compression": stats["max_compression"],
+        # The solver's own error (mean compression at its last lambda pass), averaged over the
+        # timed frames: the "mean solver density error" other PBF codes report.
+        "mean_solver_error": float(np.mean(solver_errors)),
         "simulated_time": sim.time,
     }
 
@@ -76,7 +80,7 @@ def bench_scene(path: str | Path, substeps: int = 20) -> dict:
 SCENE_COLUMNS = (("scene", "{}"), ("particles", "{:d}"), ("substeps", "{:d}"),
                  ("iterations_per_substep", "{:.2f}"), ("ms_per_substep", "{:.2f}"),
                  ("particle_iterations_per_s", "{:.3g}"), ("mean_compression", "{:.4%}"),
-                 ("max_compression", "{:.3%}"))
+                 ("max_compression", "{:.3%}"), ("mean_solver_error", "{:.4%}"))
 
 
 # --------------------------------------------------------------------------- the sweep

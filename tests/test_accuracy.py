@@ -202,6 +202,7 @@ def test_bench_tiny(tmp_path, write_scene):
         scenes = list(csv.DictReader(f))
     assert len(scenes) == 1 and int(scenes[0]["substeps"]) >= 4
     assert float(scenes[0]["particle_iterations_per_s"]) > 0
+    assert 0.0 <= float(scenes[0]["mean_solver_error"]) < 0.1  # a fraction, measured per frame
     with open(out / "bench.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 1 and 0 < float(rows[0]["front_error"]) < 1
