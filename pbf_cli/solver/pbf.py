@@ -216,6 +216,16 @@ class PBFSolver:
         return ti.select(live, nbrs[i * capacity + k], i), live
 
     @ti.func
+    def pair_at(self, nbrs: ti.template(), x: ti.template(), i, k, count, xi):
+        """Slot k of i's list as the vector loops use it: (j, live, r = xi - x_j, |r|^2, W, f)
+        with grad W = f r."""
+        j, live = self.neighbour_slot(nbrs, i, k, count)
+        r = xi - x[j]
+        r_sq = r.norm_sqr()
+        w, f = self.pair_terms(r_sq)
+        return j, live, r, r_sq, w, f
+
+    @ti.func
     def padded(self, count):
         return (count + LANES - 1) // LANES * LANES
 
@@ -354,10 +364,7 @@ class PBFSolver:
             density += self.self_density
             grad_sq, ties = 0.0, 0
             for k in range(self.padded(count)):
-                j, live = self.neighbour_slot(nbrs, i, k, count)
-                r = xi - self.predicted[j]
-                r_sq = r.norm_sqr()
-                w, f = self.pair_terms(r_sq)
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
                 density += ti.select(live, self.rest_volume * w, 0.0)
                 g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
                 grad_i += g
@@ -365,8 +372,8 @@ class PBFSolver:
                 ties += self.live_tie(r_sq, live)
             if ties > 0:
                 for k in range(count):
-                    j, _ = self.neighbour_slot(nbrs, i, k, count)
-                    if self.is_tie((xi - self.predicted[j]).norm_sqr()):
+                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
                         g = self.rest_volume * self.tie_gradient_of(i, j)
                         grad_i += g
                         grad_sq += g.norm_sqr()
@@ -399,19 +406,14 @@ class PBFSolver:
             dp = self.lambdas[i] * self.wall_gradients[i]
             ties = 0
             for k in range(self.padded(count)):
-                j, live = self.neighbour_slot(nbrs, i, k, count)
-                r = xi - self.predicted[j]
-                r_sq = r.norm_sqr()
-                w, f = self.pair_terms(r_sq)
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
                 g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
                 dp += self.pair_weight(i, j, w) * g
                 ties += self.live_tie(r_sq, live)
             if ties > 0:
                 for k in range(count):
-                    j, _ = self.neighbour_slot(nbrs, i, k, count)
-                    r_sq = (xi - self.predicted[j]).norm_sqr()
+                    j, _, _, r_sq, w, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
                     if self.is_tie(r_sq):
-                        w, _ = self.pair_terms(r_sq)
                         dp += self.pair_weight(i, j, w) * self.rest_volume * \
                             self.tie_gradient_of(i, j)
             self.deltas[i] = dp
@@ -472,16 +474,13 @@ class PBFSolver:
             omega = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
             ties = 0
             for k in range(self.padded(count)):
-                j, live = self.neighbour_slot(nbrs, i, k, count)
-                r = xi - self.predicted[j]
-                r_sq = r.norm_sqr()
-                _, f = self.pair_terms(r_sq)
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
                 omega += self.omega_term(i, j, self.live_gradient(r, r_sq, f, live))
                 ties += self.live_tie(r_sq, live)
             if ties > 0:
                 for k in range(count):
-                    j, _ = self.neighbour_slot(nbrs, i, k, count)
-                    if self.is_tie((xi - self.predicted[j]).norm_sqr()):
+                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
                         omega += self.omega_term(i, j, self.tie_gradient_of(i, j))
             self.vorticity[i] = omega
 
@@ -498,16 +497,13 @@ class PBFSolver:
             eta = ti.Vector.zero(ti.f32, self.dim)
             ties = 0
             for k in range(self.padded(count)):
-                j, live = self.neighbour_slot(nbrs, i, k, count)
-                r = xi - self.predicted[j]
-                r_sq = r.norm_sqr()
-                _, f = self.pair_terms(r_sq)
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
                 eta += self.eta_term(j, self.live_gradient(r, r_sq, f, live))
                 ties += self.live_tie(r_sq, live)
             if ties > 0:
                 for k in range(count):
-                    j, _ = self.neighbour_slot(nbrs, i, k, count)
-                    if self.is_tie((xi - self.predicted[j]).norm_sqr()):
+                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
                         eta += self.eta_term(j, self.tie_gradient_of(i, j))
             if eta.norm() > 1e-9:
                 big_n = eta / eta.norm()
@@ -531,8 +527,7 @@ class PBFSolver:
             count = self.grid.neighbour_count[i]
             dv = ti.Vector.zero(ti.f32, self.dim)
             for k in range(self.padded(count)):
-                j, live = self.neighbour_slot(nbrs, i, k, count)
-                w, _ = self.pair_terms((xi - self.predicted[j]).norm_sqr())
+                j, live, _, _, w, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
                 weight = ti.select(live, self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w,
                                    0.0)
                 dv += weight * (self.velocities[j] - self.velocities[i])
@@ -553,7 +548,6 @@ class PBFSolver:
             density, _ = self.wall_terms(xi)
             density += self.self_density
             for k in range(self.padded(count)):
-                j, live = self.neighbour_slot(nbrs, i, k, count)
-                w, _ = self.pair_terms((xi - self.positions[j]).norm_sqr())
+                j, live, _, _, w, _ = self.pair_at(nbrs, self.positions, i, k, count, xi)
                 density += ti.select(live, self.rest_volume * w, 0.0)
             self.density_ratio[i] = density
