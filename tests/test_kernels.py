@@ -107,13 +107,24 @@ def test_dimension_constants_differ():
 # --------------------------------------------------------------------------- Taichi twins
 
 
-def _evaluate_taichi_kernels(dim, h, r_np):
+def _evaluate_taichi_kernels(dim, h, r_np, kernel="poly6_spiky"):
+    """W, grad W(r) and grad W(-r) as the solver's pair loops form them: (W, f) from
+    kernels.<kernel>_pair, grad W = f r."""
     import taichi as ti
 
     from pbf_cli.solver import kernels
 
     n = len(r_np)
-    p6, sp = poly6_norm(dim, h), spiky_grad_norm(dim, h)
+    norm, p6, sp = M.cubic_norm(dim, h), poly6_norm(dim, h), spiky_grad_norm(dim, h)
+
+    @ti.func
+    def pair(r_sq):
+        w, f = 0.0, 0.0
+        if ti.static(kernel == "cubic"):
+            w, f = kernels.cubic_pair(r_sq, h, norm)
+        else:
+            w, f = kernels.poly6_spiky_pair(r_sq, h, p6, sp)
+        return w, f
     r = ti.Vector.field(dim, ti.f32, n)
     w = ti.field(ti.f32, n)
     g = ti.Vector.field(dim, ti.f32, n)
@@ -122,9 +133,11 @@ def _evaluate_taichi_kernels(dim, h, r_np):
     @ti.kernel
     def evaluate():
         for i in range(n):
-            w[i] = kernels.poly6(r[i].norm_sqr(), h, p6)
-            g[i] = kernels.spiky_gradient(r[i], h, sp)
-            g_neg[i] = kernels.spiky_gradient(-r[i], h, sp)
+            w_i, f = pair(r[i].norm_sqr())
+            w[i] = w_i
+            g[i] = f * r[i]
+            _, f_neg = pair((-r[i]).norm_sqr())
+            g_neg[i] = f_neg * -r[i]
 
     r.from_numpy(r_np.astype(np.float32))
     evaluate()
@@ -163,10 +176,6 @@ def test_taichi_kernels_match_numpy_and_gradient_is_antisymmetric(taichi_cpu, di
 @pytest.mark.skipif("cubic" not in KERNELS, reason="the model offers no cubic spline")
 @pytest.mark.parametrize("dim", DIMS)
 def test_taichi_cubic_matches_numpy(taichi_cpu, dim):
-    import taichi as ti
-
-    from pbf_cli.solver import kernels
-
     h, n = 0.08, 500
     norm = M.cubic_norm(dim, h)
     rng = np.random.default_rng(10 + dim)
@@ -174,27 +183,14 @@ def test_taichi_cubic_matches_numpy(taichi_cpu, dim):
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     r_np = (direction * rng.uniform(0.0, 1.3 * h, size=n)[:, None]).astype(np.float32)
     r_np[0] = 0.0
-    r = ti.Vector.field(dim, ti.f32, n)
-    w = ti.field(ti.f32, n)
-    g = ti.Vector.field(dim, ti.f32, n)
-    g_neg = ti.Vector.field(dim, ti.f32, n)
-
-    @ti.kernel
-    def evaluate():
-        for i in range(n):
-            w[i] = kernels.cubic(r[i].norm(), h, norm)
-            g[i] = kernels.cubic_gradient(r[i], h, norm)
-            g_neg[i] = kernels.cubic_gradient(-r[i], h, norm)
-
-    r.from_numpy(r_np)
-    evaluate()
+    w, g, g_neg = _evaluate_taichi_kernels(dim, h, r_np, kernel="cubic")
     dist = np.linalg.norm(r_np.astype(np.float64), axis=1)
-    assert np.allclose(w.to_numpy(), M.cubic(dist, dim, h), rtol=1e-4, atol=1e-5 * norm)
+    assert np.allclose(w, M.cubic(dist, dim, h), rtol=1e-4, atol=1e-5 * norm)
     with np.errstate(invalid="ignore", divide="ignore"):
         unit = np.where(dist[:, None] > 0, r_np / dist[:, None], 0.0)
     expected = -M.cubic_grad_mag(dist, dim, h)[:, None] * unit
-    assert np.allclose(g.to_numpy(), expected, rtol=1e-4, atol=1e-5 * 6 * norm / h)
-    assert np.array_equal(g_neg.to_numpy(), -g.to_numpy())
+    assert np.allclose(g, expected, rtol=1e-4, atol=1e-5 * 6 * norm / h)
+    assert np.array_equal(g_neg, -g)
 
 
 def test_solver_gradient_is_antisymmetric_for_coincident_particles(taichi_cpu):

@@ -8,58 +8,6 @@ import taichi as ti
 
 
 @ti.func
-def poly6(r_sq: ti.f32, h: ti.template(), norm: ti.template()) -> ti.f32:
-    """W_poly6 (Macklin & Mueller eq. 2 uses it for density): K (h^2 - r^2)^3 for r < h."""
-    w = 0.0
-    if r_sq < h * h:
-        q = h * h - r_sq
-        w = norm * q * q * q
-    return w
-
-
-@ti.func
-def spiky_gradient(r, h: ti.template(), norm: ti.template()):
-    """grad W_spiky (eq. 8 uses it for grad C): -K (h - |r|)^2 r/|r| for 0 < |r| < h.
-
-    Zero for coincident particles, which have no direction; the solver gives those one.
-    """
-    g = ti.zero(r)
-    r_len = r.norm()
-    if r_len < h and r_len > 0.0:
-        q = h - r_len
-        g = -norm * q * q / r_len * r
-    return g
-
-
-@ti.func
-def cubic(r_len: ti.f32, h: ti.template(), norm: ti.template()) -> ti.f32:
-    """Cubic spline (M4) W: K (6q^3 - 6q^2 + 1) for q = r/h <= 1/2, 2K (1 - q)^3 up to q = 1."""
-    q = r_len / h
-    w = 0.0
-    if q <= 0.5:
-        w = norm * (6.0 * q * q * (q - 1.0) + 1.0)
-    elif q < 1.0:
-        w = norm * 2.0 * (1.0 - q) ** 3
-    return w
-
-
-@ti.func
-def cubic_gradient(r, h: ti.template(), norm: ti.template()):
-    """grad W of the cubic spline: (6K/h) q (3q - 2) r/|r| inside, -(6K/h) (1 - q)^2 r/|r| outside."""
-    g = ti.zero(r)
-    r_len = r.norm()
-    q = r_len / h
-    if r_len > 0.0 and q < 1.0:
-        factor = 0.0
-        if q <= 0.5:
-            factor = q * (3.0 * q - 2.0)
-        else:
-            factor = -(1.0 - q) * (1.0 - q)
-        g = (6.0 * norm / h) * factor / r_len * r
-    return g
-
-
-@ti.func
 def cubic_pair(r_sq: ti.f32, h: ti.template(), norm: ti.template()):
     """(W, f) of the cubic spline with grad W = f r, from a single square root; zero for r >= h.
 
