@@ -43,23 +43,18 @@ def bench_scene(path: str | Path, substeps: int = 20) -> dict:
 
     scene = load_scene(path)
     sim = Simulation(scene)
-    state = sim.state()
-    speed = float(np.sqrt((state["velocities"] ** 2).sum(axis=1).max(initial=0.0)))
-    sim.advance_frame(speed)  # warm-up: compiles every kernel the scene uses
+    sim.advance_frame()  # warm-up: compiles every kernel the scene uses
     ti.sync()
     done, iterations, solver_errors = 0, 0.0, []
     t0 = time.perf_counter()
     while done < substeps:
-        state = sim.state()
-        speed = float(np.sqrt((state["velocities"] ** 2).sum(axis=1).max(initial=0.0)))
-        used, mean_iterations, error = sim.advance_frame(speed)
-        done += used
-        iterations += mean_iterations * used
-        solver_errors.append(error)
+        step = sim.advance_frame()
+        done += step.substeps
+        iterations += step.iterations * step.substeps
+        solver_errors.append(step.error)
     ti.sync()
     wall = time.perf_counter() - t0
-    state = sim.state()
-    stats = sim.frame_stats(state, used, mean_iterations, -1.0)
+    stats = sim.frame_stats(sim.state(), step)
     return {
         "scene": str(path),
         "dim": scene.dim,

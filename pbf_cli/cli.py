@@ -96,6 +96,7 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
     emit = log.event if log is not None else (None if quiet else text_event)
     try:
         layout, _ = check_capacity(sc)
+        warnings = _preflight(sc, layout)
         job = Job(sc, out, layout, first=first, overwrite=overwrite, resume=resume,
                   on_event=emit).open()
     except OutputUnwritable as e:
@@ -107,6 +108,9 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
             if not quiet:
                 click.echo(f"nothing to do: {out} already holds frames {job.first}..{job.last}")
             return
+        for w in warnings:  # first on stderr, once the job is sure to run
+            if emit is not None:
+                emit({"event": "warning", "message": w})
         _start_backend(arch, threads, verbose)
 
         from .runner import SimulationError
@@ -128,6 +132,16 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
         rate = result.substeps / result.wall_seconds if result.wall_seconds > 0 else float("inf")
         click.echo(f"wrote {result.frames_written} frames of {result.particles} particles to "
                    f"{out} in {result.wall_seconds:.2f} s ({rate:.1f} substeps/s)")
+
+
+def _preflight(sc, layout) -> list[str]:
+    """`pbf validate`'s checks: a scene it would refuse is bad input; returns its warnings."""
+    from .summary import preflight
+
+    warnings, refusal = preflight(sc, layout)
+    if refusal is not None:
+        raise BadInput(refusal)
+    return warnings
 
 
 class Interrupted(click.ClickException):
@@ -200,11 +214,16 @@ def validate(scene):
         layout, memory = check_capacity(sc)
     except SceneError as e:
         raise BadInput(str(e)) from None
+    from .summary import preflight
+
     lines, warnings = describe(sc, layout, memory)
     for line in lines:
         click.echo(line)
     for w in warnings:
         click.echo(f"warning: {w}", err=True)
+    refusal = preflight(sc, layout)[1]
+    if refusal is not None:
+        raise BadInput(f"pbf run would refuse this scene: {refusal}")
 
 
 @main.command("validate-physics")
@@ -229,9 +248,11 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
     dambreak: Martin & Moyce (1952), a column of width a and height 2a released in a tank; the
     front Z = x/a against T = t sqrt(2g/a), with and without a release-time offset.
 
-    tank: a block filling a tank's width settles for 1 s; its height must stay within 1 % and
-    its interior mean compression within 0.5 % (printed only, nothing written).
+    tank: a block 20 particles deep filling a tank's width settles for 1 s in the default
+    solver mode (no [solver] keys); its height must stay within 1 % and its interior mean
+    compression within 0.5 % (printed only, nothing written). --dim 3 for the 3D tank.
     """
+    from .scene import DEFAULT_DENSITY_ERROR
     from .validation import (DamBreakSetup, TankSetup, run_dambreak, run_tank, summary_lines,
                              tank_lines, write_outputs)
 
@@ -241,7 +262,9 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
     if case == "tank":
         _start_backend("cpu", threads, False)
         for n in resolutions or (20,):
-            r = run_tank(TankSetup(dim=dim, resolution=n, max_density_error=max_density_error))
+            # The option's default is the scene default: then the tank has no [solver] keys.
+            target = None if max_density_error == DEFAULT_DENSITY_ERROR else max_density_error
+            r = run_tank(TankSetup(dim=dim, resolution=n, max_density_error=target))
             for line in tank_lines(r):
                 click.echo(line)
         return
@@ -325,7 +348,7 @@ class _progress:
             return
         s = r.stats
         click.echo(f"frame {r.frame}/{r.last_frame}  t={r.time:.3f} s  {r.wall_seconds:.2f} s  "
-                   f"substeps {r.substeps}  cfl {s['cfl']:.2f}  iterations {r.iterations:.1f}  "
+                   f"substeps {r.substeps}{' (redone)' if s.get('attempts', 1) > 1 else ''}  cfl {s['cfl']:.2f}  iterations {r.iterations:.1f}  "
                    f"error {s['solver_error']:.2e}  rho/rho0 mean "
                    f"{s['mean_density_ratio']:.4f} max {s['max_density_ratio']:.4f}", err=True)
 

@@ -277,7 +277,7 @@ class Job:
     def run(self, progress: Callable | None = None) -> JobResult:
         """Simulate and write (Taichi initialised). Raises WriteFailed, JobInterrupted,
         SimulationError; whatever is on disk stays consistent."""
-        from .runner import Simulation
+        from .runner import Simulation, SimulationError
 
         plan, scene, out = self.plan, self.scene, self.out
         assert plan is not None, "Job.open() first"
@@ -344,7 +344,15 @@ class Job:
                 if progress is not None:
                     progress(report)
 
-            sim.run(plan.last, write, after_frame, plan.write_from, stop.requested)
+            try:
+                sim.run(plan.last, write, after_frame, plan.write_from, stop.requested)
+            except SimulationError as e:  # frames written so far stay valid and listed
+                job = manifest.data["jobs"][-1]
+                job.update(status="failed", exit_code=1, error=str(e),
+                           last_written=max(manifest.frame_numbers(), default=None))
+                self._write_manifest(manifest)
+                self.on_event({"event": "failed", "frame": sim.frame, "message": str(e)})
+                raise
             interrupted = stop.signum is not None and sim.frame < plan.last
             if every and last_checkpoint[0] != sim.frame:
                 checkpoint()  # at the end (chunks and longer runs continue from it) or on a signal
@@ -394,6 +402,7 @@ class Job:
             "last_frame": max([plan.last, *frames]),
             "complete": False,
             "checkpoint_every": scene.output.checkpoint_every,
+            "solver_mode": scene.solver.mode(),
             "jobs": jobs,
         }, kept)
 

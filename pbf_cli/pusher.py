@@ -34,3 +34,13 @@ def extent(pusher: Pusher) -> tuple[float, float]:
         return o.rest - o.amplitude, o.rest + o.amplitude
     coords = [x for _, x in pusher.keyframes]
     return min(coords), max(coords)
+
+
+def max_speed(pusher: Pusher) -> float:
+    """The fastest the wall moves [m/s]."""
+    if pusher.oscillate is not None:
+        o = pusher.oscillate
+        return 2.0 * math.pi * o.amplitude / o.period
+    keys = pusher.keyframes
+    return max((abs(xb - xa) / (tb - ta) for (ta, xa), (tb, xb) in zip(keys, keys[1:])
+                if tb > ta), default=0.0)

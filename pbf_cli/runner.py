@@ -13,14 +13,42 @@ from typing import Callable
 import numpy as np
 
 from . import metrics
+from .guard import Bounds, Energy, violation
 from .layout import Layout, plan_layout, seed_positions
+from .pusher import max_speed as pusher_speed
 from .pusher import wall_position
 from .scene import Scene
 from .solver.model import Model, build_model
 
+# The error-target mode's substep controller (README, "Modes"). The iterations a target needs
+# fall steeply with dt, and a substep's fixed cost (neighbour search, prediction) is worth a few
+# iterations, so a frame that needed many iterations per substep makes the next one take twice
+# the substeps, and one that needed very few lets it take half; the band is wide enough that
+# halving dt never lands right back above it.
+RAISE_ABOVE = 12.0  # mean iterations per substep (capped at half of max_iterations)
+LOWER_BELOW = RAISE_ABOVE / 4
+
 
 class SimulationError(RuntimeError):
     """The run blew up (non-finite or escaped particles); frames already written stay valid."""
+
+
+class AccuracyError(SimulationError):
+    """A frame missed its error target at max_substeps, or left the stability guard's bounds."""
+
+
+@dataclass
+class FrameStep:
+    """How a frame was integrated."""
+
+    substeps: int
+    iterations: float  # mean corrections per substep
+    error: float  # last solver error (mean compression at the last lambda pass)
+    met: bool  # every substep met the error target (always True in fixed mode)
+    cfl: float  # largest (max speed at a substep's start) x dt / spacing (0 without CFL stepping)
+    dt: float  # the last substep's dt
+    missed: float = 0.0  # the largest error of a substep that missed the target
+    attempts: int = 1  # tries: more than one when the frame was redone with more substeps
 
 
 @dataclass
@@ -69,6 +97,12 @@ class Simulation:
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
         self.time = 0.0
+        self.substep_floor = s.substeps  # error-target mode: fewest substeps the next frame takes
+        self.bounds = Bounds() if s.guard else None
+        self.energy = Energy(self.model.rest_volume * scene.fluid.rest_density, s.gravity,
+                             scene.domain.min, scene.domain.max, self.n,
+                             pusher_speed(scene.pusher) if scene.pusher is not None else 0.0)
+        self.start_energy = self.energy({"positions": positions, "velocities": velocities})
         self._move_walls(0.0)
         self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()
@@ -81,32 +115,104 @@ class Simulation:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
         self.solver.set_walls(lo, hi)
 
-    def substeps_for_frame(self, max_speed: float) -> int:
-        s = self.scene.solver
-        if s.cfl is None:
-            return s.substeps
-        # CFL: max speed x dt / spacing <= cfl; decided from the state at the frame's start.
-        needed = math.ceil(max_speed * self.frame_dt / (s.cfl * self.layout.spacing) - 1e-9)
-        return int(min(max(needed, s.substeps), s.max_substeps))
+    def advance_frame(self) -> FrameStep:
+        """Simulate one frame. In error-target mode a frame that misses its target is simulated
+        again from its start with twice the substeps, up to max_substeps; a frame that misses it
+        there, or whose CFL bound needs more than max_substeps, raises AccuracyError. The same
+        decisions on any thread count: they read only order-free sums and maxima.
 
-    def advance_frame(self, max_speed: float) -> tuple[int, float, float]:
-        """Simulate one frame. Returns (substeps, mean iterations, last solver error)."""
+        The CFL bound is kept substep by substep from the speed at each substep's start. A speed
+        that appears within a substep (a position correction divided by dt) is not a reason to
+        redo it: a smaller dt would only turn the same correction into a larger speed."""
         s = self.scene.solver
-        substeps = self.substeps_for_frame(max_speed)
-        dt = self.frame_dt / substeps
-        iterations = s.max_iterations if s.max_density_error is not None else s.iterations
-        total_iterations, error = 0, -1.0
-        for k in range(substeps):
-            t = (self.frame + (k + 1) / substeps) * self.frame_dt
-            self._move_walls(t)
-            used, error = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations)
-            total_iterations += used
-        if error < 0.0:  # fixed iterations: the step does not read the sum, read it once here
-            error = float(self.solver.compression_sum[None]) * 1e-9 / self.n
+        if not s.error_target:
+            step = self._integrate_frame(s.substeps)
+        else:
+            start, floor, attempts = self.solver.snapshot(), self.substep_floor, 1
+            while True:
+                step = self._integrate_frame(floor)
+                if step.met and step.cfl <= s.cfl * (1 + 1e-9):
+                    break
+                if step.substeps >= s.max_substeps:
+                    if not s.guard:  # the opt-out accepts what the solver could do
+                        break
+                    raise AccuracyError(self._missed_target(step))
+                floor, attempts = min(2 * step.substeps, s.max_substeps), attempts + 1
+                self.solver.restore(start)
+                self._move_walls(self.frame * self.frame_dt)
+            step.attempts = attempts
+            raise_above = min(RAISE_ABOVE, 0.5 * s.max_iterations)
+            if step.iterations > raise_above:
+                floor = min(2 * step.substeps, s.max_substeps)
+            elif step.iterations < raise_above / 4:
+                floor = max(floor // 2, s.substeps)
+            self.substep_floor = floor
         self.frame += 1
         self.time = self.frame * self.frame_dt
         self.solver.measure_density()
-        return substeps, total_iterations / substeps, error
+        return step
+
+    def _integrate_frame(self, floor: int) -> FrameStep:
+        """Substeps of at most frame_dt / floor, each also within the CFL bound at the current
+        max speed (when cfl is set); the last one ends exactly on the frame's time."""
+        s, d = self.scene.solver, self.layout.spacing
+        iterations = s.max_iterations if s.error_target else s.iterations
+        t0 = self.frame * self.frame_dt
+        elapsed, taken, total, error, met, cfl, missed = 0.0, 0, 0, -1.0, True, 0.0, 0.0
+        while True:
+            speed = self.solver.max_speed() if s.cfl is not None else 0.0
+            left = self.frame_dt - elapsed
+            n_left = math.ceil(left * floor / self.frame_dt - 1e-9)
+            if s.cfl is not None:
+                n_left = min(max(n_left, math.ceil(left * speed / (s.cfl * d) - 1e-9)),
+                             s.max_substeps - taken)
+            n_left = max(n_left, 1)
+            dt = left / n_left
+            elapsed = self.frame_dt if n_left == 1 else elapsed + dt
+            self._move_walls(t0 + elapsed)
+            used, error, ok = self.solver.step(dt, iterations, s.max_density_error,
+                                               s.min_iterations)
+            total, taken, met = total + used, taken + 1, met and ok
+            cfl = max(cfl, speed * dt / d)
+            if not ok:
+                missed = max(missed, error)
+            if n_left == 1:
+                break
+        if error < 0.0:  # fixed iterations: the step does not read the sum, read it once here
+            error = float(self.solver.compression_sum[None]) * 1e-9 / self.n
+        return FrameStep(taken, total / taken, error, met, cfl, dt, missed=missed)
+
+    def _missed_target(self, step: FrameStep) -> str:
+        s = self.scene.solver
+        if not step.met:
+            return (f"frame {self.frame + 1}: the error target {100 * s.max_density_error:g} % "
+                    f"was not met even at {step.substeps} substeps (mean compression "
+                    f"{100 * step.missed:.3g} % after {s.max_iterations} iterations; CFL "
+                    f"{step.cfl:.2f}); raise solver.max_substeps (now {s.max_substeps}) or "
+                    f"solver.max_iterations (now {s.max_iterations}), or loosen "
+                    f"solver.max_density_error")
+        return (f"frame {self.frame + 1}: the CFL bound {s.cfl:g} needs more than "
+                f"{s.max_substeps} substeps (CFL {step.cfl:.2f} at {step.substeps}; the fastest "
+                f"particle moves {self.solver.max_speed():.3g} m/s); raise solver.max_substeps "
+                f"(now {s.max_substeps}) or solver.cfl")
+
+    def check_guard(self, state: dict[str, np.ndarray], stats: dict) -> None:
+        """Stop (AccuracyError) before a frame that leaves the stability bounds is written."""
+        if self.bounds is None:
+            return
+        gain = self.energy.gain(self.energy(state), self.start_energy)
+        broken = violation(stats, gain, self.bounds)
+        if broken is None:
+            return
+        s = self.scene.solver
+        fix = ("lower solver.cfl or solver.max_density_error" if s.error_target else
+               f"the fixed {s.substeps} substeps x {s.iterations} iterations cannot hold this "
+               f"scene: remove solver.iterations (the default error-target mode) or raise "
+               f"solver.substeps")
+        raise AccuracyError(
+            f"frame {self.frame}: stopped by the stability guard: {broken} (mean compression "
+            f"{100 * stats['mean_compression']:.3g} %, max {100 * stats['max_compression']:.3g} "
+            f"%, CFL {stats['cfl']:.2f}); {fix}; solver.guard = false runs on regardless")
 
     def state(self) -> dict[str, np.ndarray]:
         return self.solver.state()
@@ -114,7 +220,7 @@ class Simulation:
     def snapshot(self) -> dict:
         """What a checkpoint holds: the solver's internal-order state, frame, time and walls."""
         snap = self.solver.snapshot()
-        snap.update(frame=self.frame, time=self.time,
+        snap.update(frame=self.frame, time=self.time, substep_floor=self.substep_floor,
                     walls_min=tuple(float(x) for x in self.solver.box_lo.to_numpy()),
                     walls_max=tuple(float(x) for x in self.solver.box_hi.to_numpy()))
         return snap
@@ -128,6 +234,7 @@ class Simulation:
         self.solver.restore(snap)
         self.frame = int(snap["frame"])
         self.time = self.frame * self.frame_dt
+        self.substep_floor = int(snap.get("substep_floor") or self.scene.solver.substeps)
         self._move_walls(self.time)
 
     def check_state(self, state: dict[str, np.ndarray]) -> None:
@@ -150,24 +257,33 @@ class Simulation:
         state = self.state()
         if self.frame >= write_from and self.frame <= last_frame:
             self.check_state(state)
-            write(self.frame, state, self.frame_stats(state, 0, 0.0, -1.0))
+            write(self.frame, state, self.frame_stats(state, None))
         while self.frame < last_frame:
             if should_stop is not None and should_stop():
                 return
             t0 = time.perf_counter()
-            max_speed = float(np.sqrt((state["velocities"] ** 2).sum(axis=1).max(initial=0.0)))
-            substeps, iterations, error = self.advance_frame(max_speed)
+            step = self.advance_frame()
             state = self.state()
             self.check_state(state)
-            stats = self.frame_stats(state, substeps, iterations, error)
+            stats = self.frame_stats(state, step)
+            self.check_guard(state, stats)
             if self.frame >= write_from:
                 write(self.frame, state, stats)
             wall = time.perf_counter() - t0
             if progress is not None:
-                progress(FrameReport(self.frame, last_frame, self.time, wall, substeps, iterations,
-                                     stats))
+                progress(FrameReport(self.frame, last_frame, self.time, wall, step.substeps,
+                                     step.iterations, stats))
 
-    def frame_stats(self, state, substeps: int, iterations: float, error: float) -> dict:
-        dt = self.frame_dt / substeps if substeps else self.frame_dt / self.scene.solver.substeps
-        return metrics.frame_metrics(state, self.model, self.scene.fluid.rest_density, dt,
-                                     substeps, iterations, error)
+    def frame_stats(self, state, step: FrameStep | None) -> dict:
+        """Per-frame metrics (metrics.py), how the frame was integrated, and the mode and guard
+        bounds in force; `step` is None for the initial state."""
+        s = self.scene.solver
+        dt = step.dt if step is not None else self.frame_dt / s.substeps
+        stats = metrics.frame_metrics(state, self.model, self.scene.fluid.rest_density, dt,
+                                      step.substeps if step else 0,
+                                      step.iterations if step else 0.0,
+                                      step.error if step else -1.0)
+        stats["attempts"] = step.attempts if step else 0
+        stats["mode"] = "error_target" if s.error_target else "fixed"
+        stats["guard"] = self.bounds.as_dict() if self.bounds is not None else None
+        return stats

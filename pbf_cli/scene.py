@@ -100,24 +100,46 @@ class WallFriction:
     c_f: float = 0.005  # skin-friction coefficient, dimensionless
 
 
+# The default contract: a scene that sets none of solver.iterations, max_density_error and cfl is
+# simulated to this mean compression, with substeps chosen by this CFL number (README, "Modes").
+DEFAULT_DENSITY_ERROR = 0.001
+DEFAULT_CFL = 0.4
+
+
 @dataclass(frozen=True)
 class Solver:
     substeps: int = 4  # per frame (the minimum when cfl is set)
-    iterations: int = 4  # constraint iterations per substep (fixed-count mode)
+    iterations: int = 4  # constraint iterations per substep (fixed mode only)
     gravity: tuple[float, ...] = ()  # [m/s^2]; empty = -9.81 along y
     kernel: str = "cubic"  # "cubic" (one kernel for W and grad W) or "poly6_spiky" (the paper's)
     kernel_ratio: float = 2.0  # kernel radius h / particle spacing
     relaxation: float = 1.0  # epsilon / (rest sum_k |grad C|^2), eq. 11; > 0 keeps Jacobi stable
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
-    max_density_error: float | None = None  # mean compression target; None = fixed iterations
+    # Mean compression target; None = fixed iterations (only when `iterations` is given alone).
+    max_density_error: float | None = DEFAULT_DENSITY_ERROR
     min_iterations: int = 2
     max_iterations: int = 50
-    cfl: float | None = None  # max speed * dt / spacing; None = fixed substeps
-    max_substeps: int = 64
+    cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
+    max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
+    guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/guard.py)
     tensile: Tensile | None = None
     viscosity: Viscosity | None = None
     vorticity: Vorticity | None = None
     wall_friction: WallFriction | None = None  # free-slip walls when absent
+
+    @property
+    def error_target(self) -> bool:
+        return self.max_density_error is not None
+
+    def mode(self) -> str:
+        """One line for `pbf validate`, the run's log and the manifest."""
+        steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
+                 if self.cfl is not None else f"{self.substeps} substeps per frame")
+        if self.error_target:
+            return (f"error target {100 * self.max_density_error:g} % mean compression "
+                    f"({self.min_iterations}..{self.max_iterations} iterations), {steps}")
+        return f"fixed, {self.substeps} substeps x {self.iterations} iterations" + (
+            f" (CFL {self.cfl:g} up to {self.max_substeps} substeps)" if self.cfl is not None else "")
 
 
 @dataclass(frozen=True)
@@ -426,6 +448,9 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
 
 def _solver(root: _Table, src: str, dim: int) -> Solver:
     t = root.table("solver") or _Table(src, "solver", {})
+    # Fixed counts only for those who ask: `iterations` without an error target. Otherwise the
+    # error target and CFL stepping are on, at the defaults unless the scene sets them.
+    fixed = t.has("iterations") and not t.has("max_density_error")
     kw: dict[str, Any] = dict(
         substeps=t.int("substeps", 4, lo=1, hi=100_000),
         iterations=t.int("iterations", 4, lo=1, hi=10_000),
@@ -434,11 +459,13 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         kernel_ratio=t.float("kernel_ratio", 2.0, lo=1.2, hi=4.0),
         relaxation=t.float("relaxation", 1.0, lo=0.0, lo_open=True, hi=1e6),
         boundary_jitter=t.float("boundary_jitter", 0.001, lo=0.0, hi=0.1),
-        max_density_error=t.float("max_density_error", None, lo=0.0, lo_open=True, hi=1.0),
+        max_density_error=t.float("max_density_error", None if fixed else DEFAULT_DENSITY_ERROR,
+                                  lo=0.0, lo_open=True, hi=1.0),
         min_iterations=t.int("min_iterations", 2, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
-        cfl=t.float("cfl", None, lo=0.0, lo_open=True, hi=10.0),
-        max_substeps=t.int("max_substeps", 64, lo=1, hi=100_000),
+        cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
+        max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
+        guard=t.bool("guard", True),
     )
     if kw["min_iterations"] > kw["max_iterations"]:
         raise t.error("min_iterations", f"expected <= solver.max_iterations "

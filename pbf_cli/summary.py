@@ -1,4 +1,8 @@
-"""`pbf validate`: what a scene would run, in plain lines, and what looks risky."""
+"""`pbf validate`: what a scene would run, in plain lines, and what looks risky.
+
+`pbf run` applies the same checks before Taichi starts: it prints the warnings (unless --quiet)
+and refuses (exit 2) a fixed-mode scene predicted to compress by more than REFUSE_COMPRESSION.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,10 @@ from .scene import Scene
 from .solver.model import build_model, estimated_compression
 
 COMPRESSION_WARNING = 0.03
+# A fixed-mode scene predicted to compress this much is refused: the boiling tank of issue 8
+# (20 layers, 4 substeps x 4 iterations at 30 fps) is predicted at ~34 % and measured boiling to
+# twice its height; at 16 substeps (predicted ~2 %) it settles within 3 %.
+REFUSE_COMPRESSION = 0.10
 
 
 def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list[str]]:
@@ -37,20 +45,37 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         f"domain:      {_box(scene.domain.min)} .. {_box(scene.domain.max)} m",
         f"frames:      {scene.scene.frames} at {scene.scene.fps:g} fps "
         f"({scene.scene.frames / scene.scene.fps:.4g} s simulated)",
+        f"mode:        {s.mode()}",
         f"substeps:    {substeps}",
         f"iterations:  {iterations}",
         f"terms:       {', '.join(terms) if terms else 'none (density constraint and walls only)'}",
+        f"guard:       {'on (pbf_cli/guard.py bounds)' if s.guard else 'off (solver.guard = false)'}",
         f"memory:      about {memory / 2**20:.0f} MiB",
     ]
-    warnings = []
+    warnings, _ = preflight(scene, layout)
+    return lines, warnings
+
+
+def preflight(scene: Scene, layout: Layout) -> tuple[list[str], str | None]:
+    """(warnings, refusal): what `pbf validate` warns of, and why `pbf run` would refuse the
+    scene (None if it would not)."""
+    s = scene.solver
+    dt = 1.0 / (scene.scene.fps * s.substeps)
+    warnings, refusal = [], None
     depth = max(b.size[1] for b in scene.fluid.blocks)
     g = math.sqrt(sum(x * x for x in s.gravity))
-    iters = s.max_iterations if s.max_density_error is not None else s.iterations
-    est = estimated_compression(g, dt, layout.spacing, depth, iters)
-    if est > COMPRESSION_WARNING:
-        warnings.append(f"solver.substeps: a {depth:g} m column at dt = {dt * 1e3:.3g} ms with "
-                        f"{iters} iterations compresses by roughly {est:.0%}; raise substeps "
-                        f"(they help far more than iterations)")
+    if not s.error_target:  # the error target iterates (and redoes frames) until it holds
+        est = estimated_compression(g, dt, layout.spacing, depth, s.iterations)
+        what = (f"a {depth:g} m column at dt = {dt * 1e3:.3g} ms with {s.iterations} iterations "
+                f"compresses by roughly {est:.0%}")
+        if est > REFUSE_COMPRESSION and s.guard:
+            refusal = (f"{scene.source}: solver.iterations: {what} (more than "
+                       f"{REFUSE_COMPRESSION:.0%}); remove solver.iterations to use the default "
+                       f"error-target mode, or raise solver.substeps (they help far more than "
+                       f"iterations); solver.guard = false runs it regardless")
+        elif est > COMPRESSION_WARNING:
+            warnings.append(f"solver.substeps: {what}; raise substeps (they help far more than "
+                            f"iterations) or remove solver.iterations")
     # A particle falling the height of the fluid reaches sqrt(2 g H); a substep that moves it more
     # than a spacing (CFL > 1) stays finite but is inaccurate (measured: CFL 10-30 at 24 fps
     # with one substep, speeds several times the physical ones).
@@ -60,7 +85,7 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         warnings.append(f"solver.substeps: at dt = {dt * 1e3:.3g} ms a particle falling {top:g} m "
                         f"moves {courant:.1f} spacings per substep (CFL > 1); raise substeps or "
                         f"set solver.cfl")
-    return lines, warnings
+    return warnings, refusal
 
 
 def _box(v) -> str:

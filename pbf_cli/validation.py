@@ -328,12 +328,12 @@ class TankSetup:
     resolution: int = 20  # particles across H
     seconds: float = 1.0  # simulated
     fps: float = 30.0
-    cfl: float = 0.4
-    # The minimum per frame (CFL raises it when the liquid moves). 32 rather than 8: at 20
-    # particles deep the error target then takes ~12 iterations per substep instead of ~120.
-    substeps: int = 32
-    max_density_error: float | None = 0.001
-    iterations: int = 4
+    # Solver keys written into the scene; None = not written. With all of them None the scene
+    # has no [solver] table at all: the default mode (error target 0.1 %, CFL 0.4), which is
+    # what this case validates.
+    max_density_error: float | None = None
+    iterations: int | None = None  # fixed mode
+    substeps: int | None = None
 
 
 @dataclass
@@ -355,15 +355,15 @@ def tank_toml(s: TankSetup) -> str:
     W, H, d = s.width * s.depth, s.depth, s.depth / s.resolution
     z = [0.5 * W] if s.dim == 3 else []
     lo, hi = [0.0, 0.0] + ([0.0] if s.dim == 3 else []), [W, 2.0 * H] + z
-    iterations = (f"max_density_error = {s.max_density_error!r}\nmax_iterations = 200\n"
-                  if s.max_density_error is not None else f"iterations = {s.iterations}\n")
+    keys = {"max_density_error": s.max_density_error, "iterations": s.iterations,
+            "substeps": s.substeps}
+    solver = "".join(f"{k} = {x!r}\n" for k, x in keys.items() if x is not None)
     return (f"[scene]\nname = \"hydrostatic_tank\"\ndimension = {s.dim}\n"
             f"frames = {int(round(s.seconds * s.fps))}\nfps = {s.fps!r}\n\n"
             f"[domain]\nmin = {_vec(lo)}\nmax = {_vec(hi)}\n\n"
             f"[fluid]\nspacing = {d!r}\n\n"
-            f"[[fluid.block]]\nmin = {_vec(lo)}\nmax = {_vec([W, H] + z)}\n\n"
-            f"[solver]\nsubsteps = {s.substeps}\ncfl = {s.cfl!r}\nmax_substeps = 256\n"
-            f"{iterations}gravity = {_vec([0.0, -GRAVITY] + ([0.0] if s.dim == 3 else []))}\n")
+            f"[[fluid.block]]\nmin = {_vec(lo)}\nmax = {_vec([W, H] + z)}\n"
+            + (f"\n[solver]\n{solver}" if solver else ""))
 
 
 def surface_height(positions: np.ndarray, per_layer: int, spacing: float) -> float:
@@ -410,8 +410,7 @@ def tank_lines(r: TankResult) -> list[str]:
     def verdict(ok: bool) -> str:
         return "met" if ok else "MISSED"
 
-    mode = (f"error target {s.max_density_error:g}" if s.max_density_error is not None
-            else f"{s.iterations} iterations")
+    mode = parse_scene(tank_toml(s), "<hydrostatic tank>").solver.mode()
     return [
         f"hydrostatic tank, {s.dim}D, {s.resolution} particles deep ({r.particles} particles), "
         f"{s.seconds:g} s, {mode}, {r.iterations:.1f} iterations per substep, "

@@ -51,34 +51,53 @@ def run_frames(text):
 
 
 def test_error_target_is_reached_and_iterations_reported(taichi_cpu):
-    sim, stats = run_frames(COLUMN_2D.format(solver="max_density_error = 0.0005\n"
-                                                    "    min_iterations = 2\n"
-                                                    "    max_iterations = 200\n"
-                                                    "    cfl = 0.4\n    max_substeps = 32"))
+    from pbf_cli.runner import Simulation
+
+    sim = Simulation(parse_scene(textwrap.dedent(COLUMN_2D.format(
+        solver="max_density_error = 0.0005\n    min_iterations = 2\n    max_iterations = 200\n"
+               "    cfl = 0.4\n    max_substeps = 32"))))
+    # Record every substep's dt and the max speed at its start (a read changes no state).
+    substeps, step = [], sim.solver.step
+
+    def recording_step(dt, *args):
+        substeps.append((sim.frame, dt, sim.solver.max_speed()))
+        return step(dt, *args)
+
+    sim.solver.step = recording_step
+    stats = []
+    sim.run(sim.scene.scene.frames, lambda i, st, s: stats.append(s))
+    stats = stats[1:]
     for s in stats:
         assert 2 <= s["iterations"] < 200  # the count used is reported, here a mean per substep
         assert 0.0 <= s["solver_error"] <= 0.0005 + 1e-9  # the last substep met the target
         assert s["mean_compression"] < 0.002  # measured after the frame, from the positions
-    # CFL stepping: the chosen substeps obey the CFL rule at the frame-start speed.
-    speeds = [0.0] + [s["max_speed"] for s in stats[:-1]]
-    for s, speed in zip(stats, speeds):
-        assert s["substeps"] == sim.substeps_for_frame(speed)
         assert 4 <= s["substeps"] <= 32
     assert max(s["substeps"] for s in stats) > 4
+    # CFL stepping substep by substep: each dt keeps (max speed at its start) x dt / spacing
+    # within cfl, and a frame's substeps add up to exactly its time.
+    d, frame_dt = sim.layout.spacing, sim.frame_dt
+    for frame, dt, speed in substeps:
+        assert speed * dt / d <= 0.4 * (1 + 1e-6)
+    for frame in range(len(stats)):
+        dts = [dt for f, dt, _ in substeps if f == frame]
+        assert len(dts) == stats[frame]["substeps"]
+        assert sum(dts) == pytest.approx(frame_dt, rel=1e-12)
 
 
 def test_a_met_target_counts_only_the_corrections_applied(taichi_cpu):
     """A target met at once stops after min_iterations corrections and reports exactly that:
     the lambda pass that only measured the error is not an iteration."""
+    # Two iterations compress this column by ~7 %: the guard would stop both runs (off here).
     _, loose = run_frames(COLUMN_2D.format(solver="max_density_error = 0.5\n"
-                                                   "    min_iterations = 2"))
-    _, fixed = run_frames(COLUMN_2D.format(solver="iterations = 2"))
+                                                   "    min_iterations = 2\n    guard = false"))
+    _, fixed = run_frames(COLUMN_2D.format(solver="iterations = 2\n    cfl = 0.4\n"
+                                                   "    guard = false"))
     assert [s["iterations"] for s in loose] == [2.0] * len(loose)
     assert [s["mean_compression"] for s in loose] == [s["mean_compression"] for s in fixed]
 
 
 def test_fixed_iterations_report_their_count_and_last_error(taichi_cpu):
-    _, stats = run_frames(COLUMN_2D.format(solver="iterations = 3"))
+    _, stats = run_frames(COLUMN_2D.format(solver="iterations = 3\n    guard = false"))
     for s in stats:
         assert s["iterations"] == 3
         assert s["substeps"] == 4

@@ -2,6 +2,7 @@
 no NaN/inf, no particle lost or outside the (moving) walls, a bounded max speed, and a density
 error bound where the scene settles. Plus a property test on random small valid scenes."""
 
+import dataclasses
 import math
 import textwrap
 
@@ -25,6 +26,13 @@ def simulate(text, override=None, frames=None):
     scene = parse_scene(textwrap.dedent(text), "<hard case>")
     if frames is not None:
         scene = scene.with_frames(frames)
+    if override is not None:
+        # An injected over-packed state is one no scene file can produce (blocks are seeded at
+        # rest density): its expansion holds energy that is neither kinetic nor potential, and
+        # projections move particles by spacings per substep whatever the dt, so neither the
+        # guard nor the error target can be kept. These cases test the solver's survival:
+        # with the opt-out, as someone studying them would run them.
+        scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, guard=False))
     sim = Simulation(scene)
     if override is not None:
         pos = np.asarray(override(sim), dtype=np.float64)
@@ -78,9 +86,10 @@ SETTLING_2D = """
     [solver]
     substeps = 8
     cfl = 0.4
-    max_substeps = 64
     max_density_error = 0.001
 """
+# max_substeps is the default (256): the violent starts below reach 10-40 m/s, and the CFL bound
+# at those speeds needs more than 64 substeps per frame (a frame that cannot keep it fails).
 
 
 def test_tall_column_settles(taichi_cpu):
@@ -180,15 +189,17 @@ def test_over_packed_start_expands_and_settles(taichi_cpu):
     sim, stats, _ = simulate(SETTLING_2D.format(frames=30, w=0.2, h=0.2), override=half_spacing)
     assert stats[0]["max_density_ratio"] > 3.0
     assert max_speed(stats) < 40.0
-    assert max(s["substeps"] for s in stats) <= 64
+    assert max(s["substeps"] for s in stats) <= 256
     assert stats[-1]["mean_compression"] < 0.005
     assert stats[-1]["max_speed"] < max_speed(stats)
 
 
-def test_one_substep_per_frame_at_24_fps_stays_finite(taichi_cpu, write_scene):
+def test_one_substep_per_frame_at_24_fps_is_refused_or_runs_finite_unguarded(taichi_cpu,
+                                                                            write_scene):
     from click.testing import CliRunner
 
     from pbf_cli.cli import main
+    from pbf_cli.runner import AccuracyError, Simulation
 
     text = """
         [scene]
@@ -207,12 +218,19 @@ def test_one_substep_per_frame_at_24_fps_stays_finite(taichi_cpu, write_scene):
         substeps = 1
         iterations = 4
     """
-    # `pbf validate` warns (the step moves particles several spacings); the run stays finite,
-    # inside and bounded, though far from accurate (CFL numbers of 10-30).
+    # `pbf validate` (and so `pbf run`) refuses it: the step moves particles several spacings.
     result = CliRunner().invoke(main, ["validate", str(write_scene(text))])
-    assert result.exit_code == 0
-    assert "warning: solver.substeps" in result.output
-    sim, stats, _ = simulate(text)
+    assert result.exit_code == 2
+    assert "would refuse" in result.output and "solver.iterations" in result.output
+    # Run regardless, the guard stops it within a few frames (CFL numbers of 10-30) ...
+    sim = Simulation(parse_scene(textwrap.dedent(text)))
+    with pytest.raises(AccuracyError, match="stability guard"):
+        sim.run(24, lambda *a: None)
+    # ... and with the guard off it stays finite, inside and bounded, though far from accurate.
+    unguarded = text + "        guard = false\n"
+    result = CliRunner().invoke(main, ["validate", str(write_scene(unguarded))])
+    assert result.exit_code == 0 and "warning: solver.substeps" in result.output
+    sim, stats, _ = simulate(unguarded)
     assert max_speed(stats) < 6 * math.sqrt(2 * G * 0.4)
     assert stats[-1]["max_compression"] < 1.0
 
@@ -225,8 +243,10 @@ def test_coincident_particles(taichi_cpu):
 
     sim, stats, _ = simulate(SETTLING_2D.format(frames=15, w=0.2, h=0.2), override=pairs)
     assert stats[0]["max_density_ratio"] > 1.5
-    # The projection separates a pair by about a kernel radius in one substep: h / dt ~ 10 m/s.
-    assert max_speed(stats) < 25.0
+    # The projection separates a pair by about a kernel radius in one substep: h / dt. CFL
+    # stepping shrinks dt as the pair flies apart (to ~1/150 of a frame), so that speed rises to
+    # ~28 m/s (13 m/s at a fixed dt of 1/8 frame); a blow-up would be far beyond either.
+    assert max_speed(stats) < 40.0
     assert stats[-1]["mean_compression"] < 0.005
 
 

@@ -25,7 +25,7 @@ def test_count_finite_and_inside_with_every_term_and_a_pusher(taichi_cpu, base):
     first = sim.state()["positions"].copy()
     max_speed = 0.0
     for _ in range(15):  # 0.25 s: the pusher travels in by a sixth of the tank
-        sim.advance_frame(max_speed)
+        sim.advance_frame()
         state = sim.state()
         pos, vel, rho = state["positions"], state["velocities"], state["density_ratio"]
         assert pos.shape == (n, dim) and vel.shape == (n, dim) and rho.shape == (n,)
@@ -52,7 +52,7 @@ def test_resting_tank_stays_at_rest_density_and_off_the_floor(taichi_cpu):
     depth = sim.scene.fluid.blocks[0].max[1]
     max_speed = 0.0
     for _ in range(30):
-        sim.advance_frame(max_speed)
+        sim.advance_frame()
         state = sim.state()
         max_speed = float(np.linalg.norm(state["velocities"], axis=1).max())
     pos, rho = state["positions"], state["density_ratio"]

@@ -3,7 +3,8 @@
 A checkpoint holds the particle arrays in the solver's *internal* order (it re-sorts particles by
 cell every substep, and that order decides the neighbour order and hence the float summation
 order), together with the particle ids, the substep counter the boundary jitter hashes, the frame,
-the simulated time, the walls (pusher state) and the scene's physics hash. Restoring those exactly
+the simulated time, the walls (pusher state), the error-target mode's substep floor and the
+scene's physics hash. Restoring those exactly
 makes a resumed run continue bit for bit. NumPy `.npz` only, read with allow_pickle=False.
 """
 
@@ -73,6 +74,7 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
         "time": np.float64(state["time"]),
         "tick": np.int64(state["tick"]),
         "neighbour_capacity": np.int64(state.get("neighbour_capacity", 0)),
+        "substep_floor": np.int64(state.get("substep_floor", 0)),
         "particles": np.int64(n),
         "dimension": np.int64(dim),
         "walls_min": np.asarray(state["walls_min"], dtype=np.float64),
@@ -115,6 +117,7 @@ def load_checkpoint(path: Path) -> Checkpoint:
     state = {k: data[k] for k in ARRAYS}
     state.update(frame=int(data["frame"]), time=float(data["time"]), tick=int(data["tick"]),
                  neighbour_capacity=int(data.get("neighbour_capacity", 0)),
+                 substep_floor=int(data.get("substep_floor", 0)),
                  walls_min=tuple(float(x) for x in data["walls_min"]),
                  walls_max=tuple(float(x) for x in data["walls_max"]))
     return Checkpoint(Path(path), state["frame"], state["time"], str(data["scene_sha256"]), state)

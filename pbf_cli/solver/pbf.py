@@ -97,6 +97,7 @@ class PBFSolver:
         self.box_lo = ti.field(vec, ())
         self.box_hi = ti.field(vec, ())
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
+        self.max_speed_sq = ti.field(ti.f32, ())
         self.wall_table = ti.field(ti.f32, (2 * dim, WALL_TABLE_SIZE))
         self.wall_table.from_numpy(np.concatenate([model.wall_density, model.wall_gradient])
                                    .astype(np.float32))
@@ -151,22 +152,25 @@ class PBFSolver:
 
     # ------------------------------------------------------------------ the algorithm
     def step(self, dt: float, iterations: int, max_error: float | None = None,
-             min_iterations: int = 1) -> tuple[int, float]:
-        """One substep of Algorithm 1. Returns (corrections applied, last mean compression or -1).
+             min_iterations: int = 1) -> tuple[int, float, bool]:
+        """One substep of Algorithm 1. Returns (corrections applied, last mean compression or -1,
+        whether the error target was met; always True without one).
 
         With an error target, each pass computes lambda and measures the mean compression; the
         loop stops once at least `min_iterations` corrections are applied and the error is met,
-        so the last lambda pass only measures and is not counted as an iteration."""
+        so the last lambda pass only measures and is not counted as an iteration. A loop that
+        runs out of `iterations` has not met the target."""
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
-        used, error = 0, -1.0
+        used, error, met = 0, -1.0, max_error is None
         for it in range(iterations):
             self.compute_lambdas(nbrs)
             if max_error is not None and used >= min_iterations:
                 # Reading the sum is a sync and a launch: only where it can end the loop.
                 error = self.compression_sum[None] * 1e-9 / self.n
                 if error <= max_error:
+                    met = True
                     break
             self.apply_position_deltas(nbrs, self.tick, it + 1)
             used = it + 1
@@ -178,7 +182,12 @@ class PBFSolver:
             self.apply_xsph_viscosity(nbrs)
         self.commit_positions()
         self.tick += 1
-        return used, error
+        return used, error, met
+
+    def max_speed(self) -> float:
+        """Largest particle speed now [m/s] (max is order-free: the same on any thread count)."""
+        self.measure_max_speed_sq()
+        return math.sqrt(max(float(self.max_speed_sq[None]), 0.0))
 
     def measure_density(self) -> None:
         """Density ratio of the committed positions (for output and metrics)."""
@@ -534,6 +543,12 @@ class PBFSolver:
             self.deltas[i] = self.terms.viscosity_c * dv
         for i in range(self.n):
             self.velocities[i] += self.deltas[i]
+
+    @ti.kernel
+    def measure_max_speed_sq(self):
+        self.max_speed_sq[None] = 0.0
+        for i in range(self.n):
+            ti.atomic_max(self.max_speed_sq[None], self.velocities[i].norm_sqr())
 
     @ti.kernel
     def commit_positions(self):

@@ -1,0 +1,106 @@
+"""How far healthy runs stay from the stability guard's bounds (pbf_cli/guard.py).
+
+    .venv/bin/python benchmarks/guard_margins.py [--frames N] [--only NAME,...]
+
+Runs every bundled scene (its first N frames; all of them when N is 0), the validation cases
+(2D dam break at a/20, the hydrostatic tank in 2D and 3D) and, for contrast, the boiling tank
+of issue 8 (fixed 4 substeps x 4 iterations), each with the guard off, and prints the largest
+value each guarded quantity reached over frames 1.. against its bound. The margin column is
+bound / largest value: how many times over a healthy run would have to grow to be stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pbf_cli import validation as v  # noqa: E402
+from pbf_cli.backend import init_taichi  # noqa: E402
+from pbf_cli.guard import Bounds  # noqa: E402
+from pbf_cli.scene import load_scene, parse_scene  # noqa: E402
+
+BOILING = """[scene]
+name = "boiling_tank"
+dimension = 2
+frames = 30
+fps = 30
+[domain]
+min = [0.0, 0.0]
+max = [0.5, 0.4]
+[fluid]
+spacing = 0.01
+[[fluid.block]]
+min = [0.0, 0.0]
+max = [0.5, 0.2]
+[solver]
+substeps = 4
+iterations = 4
+"""
+
+
+def unguarded(scene):
+    return dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, guard=False))
+
+
+def cases(frames: int):
+    for path in sorted((ROOT / "configs").glob("*.toml")):
+        sc = load_scene(path)
+        yield path.stem, sc.with_frames(min(frames, sc.scene.frames) if frames else sc.scene.frames)
+    yield "dambreak 2D a/20", v.dambreak_scene(v.DamBreakSetup(dim=2, resolution=20))
+    for dim in (2, 3):
+        setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
+        yield f"tank {dim}D", parse_scene(v.tank_toml(setup), f"tank {dim}D")
+    yield "boiling tank (fixed 4 x 4)", parse_scene(BOILING, "boiling")
+
+
+def measure(scene) -> dict:
+    from pbf_cli.runner import Simulation
+
+    sim = Simulation(unguarded(scene))
+    worst = dict.fromkeys(("mean_compression", "max_compression", "cfl", "energy_gain"), 0.0)
+
+    def write(index, state, stats):
+        if index == 0:
+            return
+        stats = dict(stats, energy_gain=sim.energy.gain(sim.energy(state), sim.start_energy))
+        for k in worst:
+            worst[k] = max(worst[k], stats[k])
+
+    t0 = time.perf_counter()
+    sim.run(sim.scene.scene.frames, write)
+    return {"particles": sim.n, "frames": sim.scene.scene.frames,
+            "wall": time.perf_counter() - t0, **worst}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60, help="frames per bundled scene (0: all)")
+    ap.add_argument("--only", default="", help="comma-separated case names (substrings)")
+    args = ap.parse_args()
+    init_taichi("cpu")
+    bounds = Bounds().as_dict()
+    print("| case | particles | frames | mode | mean compression | max compression | CFL | "
+          "energy gain | smallest margin |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, scene in cases(args.frames):
+        if args.only and not any(w in name for w in args.only.split(",")):
+            continue
+        r = measure(scene)
+        margin = min(bounds[k] / r[k] if r[k] > 0 else float("inf") for k in bounds)
+        mode = "error target" if scene.solver.error_target else "fixed"
+        print(f"| {name} | {r['particles']} | {r['frames']} | {mode} | "
+              f"{100 * r['mean_compression']:.3f} % | {100 * r['max_compression']:.2f} % | "
+              f"{r['cfl']:.2f} | {r['energy_gain']:+.3f} | {margin:.1f}x |", flush=True)
+    print(f"bounds: mean compression {100 * bounds['mean_compression']:g} %, max compression "
+          f"{100 * bounds['max_compression']:g} %, CFL {bounds['cfl']:g}, energy gain "
+          f"{bounds['energy_gain']:g}")
+
+
+if __name__ == "__main__":
+    main()
