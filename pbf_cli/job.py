@@ -293,7 +293,7 @@ class Job:
             _remove_temporaries(out)
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
-                           "particles": sim.n,
+                           "particles": sim.n, "mode": scene.solver.mode(),
                            "resumed_from": plan.start.frame if plan.start else None})
             manifest = self._manifest(sim, digest)
             self._write_manifest(manifest)

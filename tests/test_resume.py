@@ -35,10 +35,11 @@ EVERY = 4  # checkpoint_every
 @pytest.fixture(scope="module")
 def scene_file(tmp_path_factory):
     d = tmp_path_factory.mktemp("scene")
-    # 2 substeps x 2 iterations: cheap frames; both are kernel arguments, not compiled in
+    # 8 substeps x 2 iterations: cheap frames (fewer substeps would be refused as too
+    # compressed); both are kernel arguments, not compiled in
     return write_scene(d / "tiny.toml", TINY_2D, **{"scene.frames": LAST,
                                                     "output.checkpoint_every": EVERY,
-                                                    "solver.substeps": 2,
+                                                    "solver.substeps": 8,
                                                     "solver.iterations": 2})
 
 
@@ -154,7 +155,7 @@ def test_signal_exits_with_a_usable_checkpoint(tmp_path, scene_file, reference, 
     assert newest == last  # written at the frame it stopped after, whatever checkpoint_every
     ckpt = load_checkpoint(path)
     assert ckpt.scene_sha256 == load_scene(scene_file).physics_hash()
-    assert ckpt.frame == last and ckpt.state["tick"] == last * 2  # 2 substeps per frame
+    assert ckpt.frame == last and ckpt.state["tick"] == last * 8  # 8 substeps per frame
     m = manifest(out)
     assert m["complete"] is False and m["jobs"][-1]["status"] == "interrupted"
     assert pbf("verify", out).exit_code == 1  # incomplete, and verify says so
@@ -177,7 +178,7 @@ def test_resume_refuses_a_changed_scene(tmp_path, reference):
     out = copy_of(reference, tmp_path)
     before = digests(out)
     changed = write_scene(tmp_path / "changed.toml", TINY_2D, **{
-        "scene.frames": LAST, "output.checkpoint_every": EVERY, "solver.substeps": 2,
+        "scene.frames": LAST, "output.checkpoint_every": EVERY, "solver.substeps": 8,
         "solver.iterations": 3})
     r = pbf("run", changed, "--out", out, "--resume")
     assert r.exit_code == 2
