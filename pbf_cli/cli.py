@@ -60,7 +60,11 @@ def main() -> None:
                    "density, ETA; checkpoints; errors) for farm log parsers.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress and no closing line.")
 @click.option("--verbose", "-v", is_flag=True, help="Show Taichi's banner and logs on stderr.")
-def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet, verbose):
+@click.option("--preview-every", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Also draw every Nth frame as DIR/preview/frame_NNNN.png as it is written "
+                   "(listed in the manifest; needs the 'plot' extra).")
+def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet, verbose,
+        preview_every):
     """Simulate SCENE and write one PLY point cloud per frame into --out.
 
     Exit codes: 0 ok (or nothing left to do), 1 runtime failure (blow-up, disk full, unwritable
@@ -71,7 +75,8 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
 
     log = JsonLog(frames=not quiet) if log_format == "json" else None
     try:
-        _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose)
+        _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
+             preview_every)
     except click.ClickException as e:
         if log is None:
             raise
@@ -79,7 +84,8 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
         click.get_current_context().exit(e.exit_code)
 
 
-def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose):
+def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
+         preview_every=None):
     from .job import (Job, JobInterrupted, OutputError, OutputUnwritable, check_capacity,
                       frame_range)
     from .joblog import text_event
@@ -94,10 +100,13 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
             raise BadInput(f"--frames: {e}") from None
         sc = sc.with_frames(last)
     emit = log.event if log is not None else (None if quiet else text_event)
+    from .look.commands import frame_outputs
+
+    after_write = frame_outputs(sc, out, preview_every)
     try:
         layout, _ = check_capacity(sc)
         job = Job(sc, out, layout, first=first, overwrite=overwrite, resume=resume,
-                  on_event=emit).open()
+                  on_event=emit, after_write=after_write).open()
     except OutputUnwritable as e:
         raise RunFailed(str(e)) from None
     except (SceneError, OutputError) as e:
@@ -333,3 +342,9 @@ class _progress:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+from .look.commands import plot, preview  # noqa: E402  (registered last: they import BadInput)
+
+main.add_command(preview)
+main.add_command(plot)

@@ -109,7 +109,8 @@ def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
 
 
 def _is_ours(name: str) -> bool:
-    return (name.startswith("frame_") and name.endswith(".ply")) or name in (MANIFEST, "checkpoint")
+    return (name.endswith(".ply") and name.startswith(("frame_", "surface_"))) \
+        or name in (MANIFEST, "checkpoint", "preview")
 
 
 def clear_output(out: Path) -> None:
@@ -167,7 +168,10 @@ class Job:
 
     def __init__(self, scene: Scene, out: Path, layout: Layout, first: int = 0,
                  last: int | None = None, overwrite: bool = False, resume: bool = False,
-                 on_event: Callable[[dict], None] | None = None):
+                 on_event: Callable[[dict], None] | None = None,
+                 after_write: Callable[[dict, dict], dict] | None = None):
+        """after_write(entry, manifest header) runs after each frame file is written and
+        returns more keys for its manifest entry (previews, surfaces written beside it)."""
         if overwrite and resume:
             raise OutputError("--overwrite and --resume exclude each other: --overwrite starts "
                               "again, --resume continues")
@@ -178,6 +182,7 @@ class Job:
             raise OutputError(f"--frames: expected 0 <= A <= B, got {self.first}:{self.last}")
         self.overwrite, self.resume = overwrite, resume
         self.on_event = on_event or (lambda e: None)
+        self.after_write = after_write
         self.lock = OutputLock(self.out)
         self.plan: ResumePlan | None = None
         self._created = False
@@ -312,9 +317,15 @@ class Job:
                     raise WriteFailed(e.errno, f"cannot write {frame_name(index)}: "
                                                f"{e.strerror or e}") from None
                 now = time.perf_counter()
-                manifest.add_frame({"frame": index, "file": name,
-                                    "time": round(index * sim.frame_dt, 12), "sha256": sha,
-                                    "wall_seconds": round(now - frame_start[0], 6), **stats})
+                entry = {"frame": index, "file": name, "time": round(index * sim.frame_dt, 12),
+                         "sha256": sha, "wall_seconds": round(now - frame_start[0], 6), **stats}
+                if self.after_write is not None:
+                    try:
+                        entry.update(self.after_write(entry, manifest.data))
+                    except OSError as e:
+                        raise WriteFailed(e.errno, f"frame {index}: {e.strerror or e}") from None
+                    now = time.perf_counter()  # the next frame's time starts after them
+                manifest.add_frame(entry)
                 try:
                     self._write_manifest(manifest)
                 except WriteFailed:
