@@ -25,10 +25,10 @@ from typing import Callable
 
 import numpy as np
 
+from .bundled import resolve_scene
 from .validation import RELEASE_OFFSET_T, DamBreakSetup, run_dambreak
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_SCENES = ("configs/dam_break_3d.toml", "configs/paper_2d.toml")
+DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes)
 
 
 # --------------------------------------------------------------------------- the scenes
@@ -229,9 +229,7 @@ def run_bench(out: Path, scenes: list[str] | None, substeps: int, configs: list[
         echo(f"scenes: {substeps} substeps each after a warm-up frame")
         rows = []
         for path in scenes:
-            p = Path(path)
-            if not p.is_absolute() and not p.exists():
-                p = ROOT / p
+            p = Path(resolve_scene(str(path)))
             rows.append(bench_scene(p, substeps))
             rows[-1]["scene"] = str(path)
             echo(f"  {path}: {rows[-1]['ms_per_substep']:.2f} ms/substep")

@@ -23,10 +23,11 @@ class RunFailed(click.ClickException):
 
 
 def _load(path: str):
+    from .bundled import resolve_scene
     from .scene import SceneError, load_scene
 
     try:
-        return load_scene(path)
+        return load_scene(resolve_scene(path))
     except SceneError as e:
         raise BadInput(str(e)) from None
 
@@ -272,8 +273,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="bench_out",
               show_default=True, help="Folder for scenes.csv, bench.csv and pareto.png.")
 @click.option("--scene", "scenes", multiple=True, type=click.Path(dir_okay=False),
-              help="Scene to time (repeatable) [default: configs/dam_break_3d.toml and "
-                   "configs/paper_2d.toml].")
+              help="Scene file or bundled scene name to time (repeatable) [default: "
+                   "dam_break_3d and paper_2d].")
 @click.option("--substeps", type=click.IntRange(min=1), default=100, show_default=True,
               help="Substeps timed per scene, after a warm-up frame (100 = 0.2 s of "
                    "dam_break_3d: its block falls 5 cm before it lands).")
@@ -344,7 +345,8 @@ class _progress:
             self.bar = None
 
 
-from .look.commands import plot, preview  # noqa: E402  (registered last: they import BadInput)
+from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
+from .look.commands import plot, preview  # noqa: E402
 
-main.add_command(preview)
-main.add_command(plot)
+for _command in (scenes, preview, plot):
+    main.add_command(_command)

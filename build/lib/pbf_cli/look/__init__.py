@@ -1,0 +1,1 @@
+"""Looking at a run: frame previews, run plots and surface meshes (optional extras)."""

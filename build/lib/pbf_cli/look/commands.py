@@ -1,0 +1,170 @@
+"""`pbf preview`, `pbf plot`, `pbf surface`: look at a run folder without Houdini.
+
+Thin click commands; the work is in preview.py, plot.py and surface.py. Only click is imported
+here at module level, so `pbf --help` stays fast; an optional extra that is missing is named in
+one line (exit 2).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+import click
+
+EXTRAS = {"plot": ("matplotlib", "PIL"), "surface": ("pysplashsurf",)}
+
+
+def require(extra: str, what: str) -> None:
+    """Exit 2 with one line naming the extra when one of its modules is missing."""
+    from ..cli import BadInput
+
+    for module in EXTRAS[extra]:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise BadInput(f"{what} needs the optional '{extra}' extra ({module} is not "
+                           f"installed): pip install 'pbf[{extra}]'") from None
+
+
+def _look_errors():
+    """Context manager: LookError -> exit 2 with its one line."""
+    import contextlib
+
+    from ..cli import BadInput
+    from .run_folder import LookError
+
+    @contextlib.contextmanager
+    def mapped():
+        try:
+            yield
+        except LookError as e:
+            raise BadInput(str(e)) from None
+
+    return mapped()
+
+
+class _Progress:
+    """A bar on a terminal (stderr), one line per item otherwise."""
+
+    def __init__(self, label: str, total: int):
+        self.label, self.total, self.done = label, total, 0
+        self.bar = None
+        if sys.stderr.isatty() and total > 1:
+            self.bar = click.progressbar(length=total, label=label, file=sys.stderr)
+            self.bar.__enter__()
+
+    def __call__(self, entry: dict) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update(1)
+        else:
+            click.echo(f"{self.label} frame {entry['frame']} ({self.done}/{self.total})", err=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+
+
+frames_option = click.option(
+    "--frames", "frames", metavar="A:B|LIST", default=None,
+    help="Frames to use: A:B (inclusive; A: and :B too) or a comma list, e.g. 0,10,20 "
+         "[default: every frame in the manifest].")
+every_option = click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+                            help="Every Nth of the chosen frames.")
+
+
+@click.command()
+@click.argument("directory", type=click.Path(path_type=Path))
+@frames_option
+@every_option
+@click.option("--color", "--colour", "color", type=click.Choice(["speed", "density", "id", "none"]),
+              default="speed", show_default=True,
+              help="Attribute the dots are coloured by (a colour bar in SI units).")
+@click.option("--view", type=click.Choice(["side", "front", "top", "iso"]), default="side",
+              show_default=True,
+              help="side: x right, y up; front: -z right, y up (seen from +x); top: x right, "
+                   "-z up (seen from above); iso: oblique from above. 2D runs: side only.")
+@click.option("--size", default="1280x720", show_default=True, metavar="WxH",
+              help="Image size in pixels.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for frame_NNNN.png [default: DIRECTORY/preview].")
+@click.option("--sheet", is_flag=True, help="Also put the chosen frames on one contact sheet, "
+                                            "OUT/sheet.png.")
+@click.option("--gif", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write an animated GIF of the chosen frames to this file (played at "
+                   "the simulated speed).")
+@click.option("--no-png", is_flag=True, help="Write only the --sheet and/or --gif.")
+def preview(directory, frames, every, color, view, size, out, sheet, gif, no_png):
+    """Draw frames of the run in DIRECTORY as PNGs: particles as dots coloured by an attribute,
+    the tank and the pusher, the simulated time. Needs the 'plot' extra."""
+    from ..cli import BadInput
+
+    require("plot", "pbf preview")
+    if no_png and not sheet and gif is None:
+        raise BadInput("--no-png: nothing left to write; add --sheet or --gif")
+    with _look_errors():
+        from .preview import parse_size, preview_frames
+        from .run_folder import Run
+
+        wh = parse_size(size)
+        run = Run.open(directory)
+        entries = run.select(frames, every)
+        out = out or run.directory / "preview"
+        if out.exists() and not out.is_dir():
+            raise BadInput(f"--out {out}: is a file, expected a folder")
+        progress = _Progress("preview", len(entries))
+        try:
+            paths = preview_frames(run, entries, out, view, wh, color, sheet, gif,
+                                   pngs=not no_png, progress=progress)
+        finally:
+            progress.close()
+    pngs = [p for p in paths if p.name.startswith("frame_")]
+    if pngs:
+        click.echo(f"wrote {len(pngs)} previews to {out}")
+    for p in paths:
+        if not p.name.startswith("frame_"):
+            click.echo(f"wrote {p}")
+
+
+@click.command()
+@click.argument("directory", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="PNG file to write [default: DIRECTORY/metrics.png].")
+@click.option("--size", default="1600x900", show_default=True, metavar="WxH",
+              help="Image size in pixels.")
+def plot(directory, out, size):
+    """Plot the run's per-frame metrics (compression, solver error, iterations, substeps, CFL,
+    max speed, kinetic energy, wall time) against simulated time. Needs the 'plot' extra."""
+    require("plot", "pbf plot")
+    with _look_errors():
+        from .plot import plot_run
+        from .preview import parse_size
+        from .run_folder import Run
+
+        wh = parse_size(size)
+        run = Run.open(directory)
+        path = plot_run(run, out or run.directory / "metrics.png", wh)
+    click.echo(f"wrote {path}")
+
+
+def frame_outputs(scene, out: Path, preview_every: int | None):
+    """What `pbf run` writes beside each frame (previews), as one Job.after_write hook, or
+    None; a missing extra is refused here, before anything is simulated."""
+    hooks = []
+    if preview_every:
+        require("plot", "pbf run --preview-every")
+        from .preview import RunPreviews
+
+        hooks.append(RunPreviews(out, preview_every))
+    if not hooks:
+        return None
+
+    def after_write(entry: dict, header: dict) -> dict:
+        extra: dict = {}
+        for hook in hooks:
+            extra.update(hook(entry, header))
+        return extra
+
+    return after_write

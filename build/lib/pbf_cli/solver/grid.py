@@ -1,0 +1,168 @@
+"""Neighbour search: uniform grid of cell size h, counting sort of cell keys, fixed order, no caps.
+
+Cell keys are either the linear cell index (when the domain has few enough cells) or a spatial
+hash into a table of about 2N slots (compact hashing, Ihmsen et al. 2011), so memory follows the
+particle count, never the domain's volume. The counting sort is stable and its scatter runs in
+particle order, so every neighbour list is in a fixed order whatever the thread count; hash
+collisions are told apart by comparing each candidate's own cell.
+
+Neighbour lists have a per-particle capacity. Overflow is never silent: the true maximum is
+counted, and the lists are reallocated larger and rebuilt.
+"""
+
+
+import math
+
+import taichi as ti
+
+from .model import cell_table_size
+
+
+LANES = 8  # neighbour lists are read in whole vectors of this many slots (AVX2, f32)
+
+
+@ti.data_oriented
+class NeighbourGrid:
+    def __init__(self, dim: int, n: int, h: float, origin, extent, capacity: int):
+        self.dim, self.n, self.h = dim, n, float(h)
+        self.origin = [float(o) for o in origin]
+        self.cells = [max(int(math.ceil(e / h)), 1) for e in extent]
+        self.dense, self.table_size = cell_table_size(n, math.prod(self.cells))
+        self.keys = ti.field(ti.i32, n)
+        self.sorted_keys = ti.field(ti.i32, n)
+        self.order = ti.field(ti.i32, n)  # sorted slot -> previous particle index
+        self.table_count = ti.field(ti.i32, self.table_size)
+        self.table_start = ti.field(ti.i32, self.table_size)
+        self.neighbour_count = ti.field(ti.i32, n)
+        self.max_neighbours = ti.field(ti.i32, ())
+        self.capacity = 0
+        self._tree = None
+        self._allocate(capacity)
+
+    def _allocate(self, capacity: int) -> None:
+        if self._tree is not None:
+            self._tree.destroy()
+        # Whole vector widths: the solver's loops run to the count rounded up to LANES and
+        # read (then mask out) the slots past the count.
+        capacity = -(-capacity // LANES) * LANES
+        builder = ti.FieldsBuilder()
+        self.neighbours = ti.field(ti.i32)
+        builder.dense(ti.i, self.n * capacity).place(self.neighbours)
+        self._tree = builder.finalize()
+        self.capacity = capacity
+
+    @ti.func
+    def cell_of(self, x):
+        c = ti.Vector.zero(ti.i32, self.dim)
+        for a in ti.static(range(self.dim)):
+            c[a] = ti.min(ti.max(ti.cast(ti.floor((x[a] - self.origin[a]) / self.h), ti.i32), 0),
+                          self.cells[a] - 1)
+        return c
+
+    @ti.func
+    def key_of(self, c) -> ti.i32:
+        key = 0
+        if ti.static(self.dense):
+            for a in ti.static(range(self.dim)):
+                key = key * self.cells[a] + c[a]
+        else:
+            primes = ti.static((73856093, 19349663, 83492791))
+            u = ti.u32(0)
+            for a in ti.static(range(self.dim)):
+                u ^= ti.cast(c[a], ti.u32) * ti.u32(primes[a])
+            key = ti.cast(u & ti.u32(self.table_size - 1), ti.i32)
+        return key
+
+    @ti.kernel
+    def count_cell_keys(self, positions: ti.template()):
+        for k in self.table_count:
+            self.table_count[k] = 0
+        for i in range(self.n):
+            key = self.key_of(self.cell_of(positions[i]))
+            self.keys[i] = key
+            ti.atomic_add(self.table_count[key], 1)  # integer: the total is order-free
+
+    @ti.kernel
+    def sort_into_cells(self):
+        """Prefix sum, then a stable scatter in particle order (serial: it fixes the order)."""
+        ti.loop_config(serialize=True)
+        for k in range(self.table_size):
+            start = 0
+            if k > 0:
+                start = self.table_start[k - 1] + self.table_count[k - 1]
+            self.table_start[k] = start
+        for k in self.table_count:
+            self.table_count[k] = self.table_start[k]  # reused as each slot's write cursor
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            key = self.keys[i]
+            slot = self.table_count[key]
+            self.table_count[key] = slot + 1
+            self.order[slot] = i
+            self.sorted_keys[slot] = key
+        for k in self.table_count:
+            end = self.n
+            if k + 1 < self.table_size:
+                end = self.table_start[k + 1]
+            self.table_count[k] = end - self.table_start[k]
+
+    @ti.kernel
+    def find_neighbours(self, positions: ti.template(), neighbours: ti.template()):
+        """Fills each particle's list from the 3^dim cells around it; counts past the capacity.
+
+        With linear cell keys the three cells along the last axis are one contiguous slot
+        range, so each row of cells is scanned in one pass."""
+        capacity = ti.static(neighbours.shape[0] // self.n)
+        last = ti.static(self.dim - 1)
+        self.max_neighbours[None] = 0
+        for i in range(self.n):
+            xi = positions[i]
+            ci = self.cell_of(xi)
+            count = 0
+            for row in ti.static(ti.grouped(ti.ndrange(*([(-1, 2)] * last)))):
+                cj = ci
+                inside = True
+                for a in ti.static(range(last)):
+                    cj[a] = ci[a] + row[a]
+                    if cj[a] < 0 or cj[a] >= self.cells[a]:
+                        inside = False
+                if inside:
+                    lo = ti.max(ci[last] - 1, 0)
+                    hi = ti.min(ci[last] + 1, self.cells[last] - 1)
+                    if ti.static(self.dense):
+                        cj[last] = lo
+                        start = self.table_start[self.key_of(cj)]
+                        cj[last] = hi
+                        key_hi = self.key_of(cj)
+                        end = self.table_start[key_hi] + self.table_count[key_hi]
+                        for j in range(start, end):
+                            if j != i and (xi - positions[j]).norm_sqr() < self.h * self.h:
+                                if count < capacity:
+                                    neighbours[i * capacity + count] = j
+                                count += 1
+                    else:
+                        for c_last in range(lo, hi + 1):
+                            cj[last] = c_last
+                            key = self.key_of(cj)
+                            start = self.table_start[key]
+                            for j in range(start, start + self.table_count[key]):
+                                # A hash slot can hold several cells: take each particle once.
+                                if j != i and (xi - positions[j]).norm_sqr() < self.h * self.h \
+                                        and (self.cell_of(positions[j]) == cj).all():
+                                    if count < capacity:
+                                        neighbours[i * capacity + count] = j
+                                    count += 1
+            self.neighbour_count[i] = ti.min(count, capacity)
+            ti.atomic_max(self.max_neighbours[None], count)
+
+    def build(self, positions, gather) -> None:
+        """Sort particles by cell (gather(order) reorders the caller's state), then list neighbours."""
+        self.count_cell_keys(positions)
+        self.sort_into_cells()
+        gather(self.order)
+        while True:
+            self.find_neighbours(positions, self.neighbours)
+            needed = int(self.max_neighbours[None])
+            if needed <= self.capacity:
+                return
+            self._allocate(int(needed * 1.25) + 4)

@@ -1,0 +1,553 @@
+"""Position Based Fluids (Macklin & Mueller 2013), one dimension-generic Taichi solver.
+
+`step()` reads as Algorithm 1 of the paper. Optional terms (s_corr, XSPH, vorticity, the error
+target) are compile-time switches (`ti.static`), so a scene that does not ask for them does not
+pay for them. The physics layer never prints or writes files.
+
+Choices that differ from the paper, and why:
+- C_i = max(rho_i/rho0 - 1, 0) (unilateral, as in SPlisHSPlasH): a free surface is under-dense,
+  and pulling it together is what makes the paper's s_corr necessary.
+- epsilon is `relaxation` x the rest sum_k |grad C|^2: plain Jacobi PBF is unstable (largest
+  eigenvalue of D^-1 J J^T at rest ~2.1 in 2D, ~2.8 in 3D), and a relative epsilon is scale-free.
+- Walls contribute the density of the mirrored lattice beyond them (model.wall_tables), and
+  a particle's centre is kept half a spacing off each wall (where that lattice puts it), so
+  the bottom row neither stacks on the floor nor is over-compressed.
+- The default kernel is the cubic spline for both W and grad W (`solver.kernel = "cubic"`);
+  the paper's poly6/spiky mix is `"poly6_spiky"`. With the mix, grad C is not the gradient of
+  C, and a resting tank keeps boiling (README, "Kernel choice").
+- Particles are reordered by cell every substep (better locality, fixed neighbour order).
+- The loops over neighbour lists are branch-free and store nothing, so LLVM vectorises them;
+  W and grad W are recomputed in each pass rather than cached per pair, because a store in
+  the loop keeps it scalar (README, "Performance").
+"""
+
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from .grid import LANES, NeighbourGrid
+from .kernels import cubic_pair, hash_u32, hash_unit, poly6_spiky_pair
+from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
+                    neighbour_capacity, poly6_norm, spiky_grad_norm)
+
+
+WALL_CONTACT = 0.5
+
+
+@dataclass(frozen=True)
+class Terms:
+    """The optional physics a scene switches on; None = compiled out."""
+
+    tensile_k: float | None = None
+    tensile_n: int = 4
+    tensile_dq: float = 0.2
+    viscosity_c: float | None = None
+    vorticity_epsilon: float | None = None
+    track_error: bool = False  # accumulate mean compression each iteration (error target)
+    wall_friction: float | None = None  # skin-friction coefficient c_f of the walls
+
+
+@ti.data_oriented
+class PBFSolver:
+    def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
+                 seed: int = 0, boundary_jitter: float = 0.0):
+        dim = model.dim
+        self.model, self.dim, self.n, self.terms = model, dim, n, terms
+        self.h, self.spacing = float(model.h), float(model.spacing)
+        self.rest_volume = float(model.rest_volume)
+        self.epsilon = float(model.epsilon)
+        self.use_cubic = model.kernel == "cubic"
+        self.cubic_norm = float(cubic_norm(dim, model.h))
+        self.poly6_norm = float(poly6_norm(dim, model.h))
+        self.spiky_norm = float(spiky_grad_norm(dim, model.h))
+        self.self_density = self.rest_volume * float(kernel_value(model.kernel, 0.0, dim, model.h))
+        # Coincident particles are pushed apart as hard as the kernel ever pushes.
+        samples = np.linspace(0.0, model.h, 257)
+        self.tie_gradient = float(kernel_grad_mag(model.kernel, samples, dim, model.h).max())
+        self.gravity = [float(g) for g in gravity]
+        self.seed = int(seed) & 0xFFFFFFFF
+        self.jitter = float(boundary_jitter) * self.spacing
+        # A particle's centre stays half a spacing off a wall: where the mirrored lattice puts it.
+        self.contact = WALL_CONTACT * self.spacing
+        self.wall_layers = max(int(math.ceil(model.h / model.spacing - 0.5)), 1)
+        self.use_tensile = terms.tensile_k is not None
+        self.use_friction = terms.wall_friction is not None
+        self.friction_cf = float(terms.wall_friction or 0.0)
+        if self.use_tensile:
+            r_sq = (terms.tensile_dq * model.h) ** 2
+            self.tensile_ref = float(kernel_value(model.kernel, math.sqrt(r_sq), dim, model.h))
+            # lambda is C / sum |grad C|^2 [m^2]: s_corr joins it as an equivalent constraint
+            # value, mapped by the rest denominator (a bare k would be in 1/m, scale-bound).
+            self.tensile_scale = float(1.0 / (model.rest_grad_sq + model.epsilon))
+
+        vec = ti.types.vector(dim, ti.f32)
+        self.positions = ti.Vector.field(dim, ti.f32, n)
+        self.predicted = ti.Vector.field(dim, ti.f32, n)
+        self.velocities = ti.Vector.field(dim, ti.f32, n)
+        self.deltas = ti.Vector.field(dim, ti.f32, n)
+        self.wall_gradients = ti.Vector.field(dim, ti.f32, n)
+        self.scratch = ti.Vector.field(dim, ti.f32, n)
+        self.ids = ti.field(ti.i32, n)
+        self.scratch_ids = ti.field(ti.i32, n)
+        self.lambdas = ti.field(ti.f32, n)
+        self.density_ratio = ti.field(ti.f32, n)
+        self.box_lo = ti.field(vec, ())
+        self.box_hi = ti.field(vec, ())
+        self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
+        self.wall_table = ti.field(ti.f32, (2 * dim, WALL_TABLE_SIZE))
+        self.wall_table.from_numpy(np.concatenate([model.wall_density, model.wall_gradient])
+                                   .astype(np.float32))
+        if terms.vorticity_epsilon is not None:
+            self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
+        self.grid = NeighbourGrid(dim, n, model.h, domain_min,
+                                  [b - a for a, b in zip(domain_min, domain_max)],
+                                  capacity=neighbour_capacity(model.rest_neighbours))
+        self._walls = None
+        self.set_walls(domain_min, domain_max)
+        self.tick = 0  # substeps taken: the counter the boundary jitter hashes
+
+    # ------------------------------------------------------------------ state in and out
+    def set_state(self, positions: np.ndarray, velocities: np.ndarray, ids: np.ndarray | None = None):
+        self.positions.from_numpy(np.ascontiguousarray(positions, dtype=np.float32))
+        self.velocities.from_numpy(np.ascontiguousarray(velocities, dtype=np.float32))
+        if ids is None:
+            ids = np.arange(self.n, dtype=np.int32)
+        self.ids.from_numpy(np.ascontiguousarray(ids, dtype=np.int32))
+
+    def set_walls(self, lo, hi) -> None:
+        walls = (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+        if walls != self._walls:  # a field write from Python costs a launch: only on a change
+            self.box_lo[None], self.box_hi[None] = walls
+            self._walls = walls
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Positions, velocities and density ratios in particle-id order (float32)."""
+        ids = self.ids.to_numpy()
+        out = {}
+        for name, f in (("positions", self.positions), ("velocities", self.velocities),
+                        ("density_ratio", self.density_ratio)):
+            a = f.to_numpy()
+            b = np.empty_like(a)
+            b[ids] = a
+            out[name] = b
+        return out
+
+    def snapshot(self) -> dict:
+        """The full state between substeps in *internal* (cell-sorted) order, plus the jitter
+        counter: restoring exactly this continues a run bit for bit (checkpoints)."""
+        return {"positions": self.positions.to_numpy(), "velocities": self.velocities.to_numpy(),
+                "ids": self.ids.to_numpy(), "density_ratio": self.density_ratio.to_numpy(),
+                "tick": self.tick}
+
+    def restore(self, snap: dict) -> None:
+        """Inverse of snapshot(); `predicted` equals `positions` after a committed substep."""
+        self.set_state(snap["positions"], snap["velocities"], snap["ids"])
+        self.predicted.copy_from(self.positions)
+        self.density_ratio.from_numpy(np.ascontiguousarray(snap["density_ratio"], dtype=np.float32))
+        self.tick = int(snap["tick"])
+
+    # ------------------------------------------------------------------ the algorithm
+    def step(self, dt: float, iterations: int, max_error: float | None = None,
+             min_iterations: int = 1) -> tuple[int, float]:
+        """One substep of Algorithm 1. Returns (corrections applied, last mean compression or -1).
+
+        With an error target, each pass computes lambda and measures the mean compression; the
+        loop stops once at least `min_iterations` corrections are applied and the error is met,
+        so the last lambda pass only measures and is not counted as an iteration."""
+        self.predict_positions(dt, self.tick)
+        self.grid.build(self.predicted, self.reorder_particles)
+        nbrs = self.grid.neighbours
+        used, error = 0, -1.0
+        for it in range(iterations):
+            self.compute_lambdas(nbrs)
+            if max_error is not None and used >= min_iterations:
+                # Reading the sum is a sync and a launch: only where it can end the loop.
+                error = self.compression_sum[None] * 1e-9 / self.n
+                if error <= max_error:
+                    break
+            self.apply_position_deltas(nbrs, self.tick, it + 1)
+            used = it + 1
+        self.update_velocities(dt)
+        if self.terms.vorticity_epsilon is not None:
+            self.compute_vorticity(nbrs)
+            self.apply_vorticity_confinement(nbrs, dt)
+        if self.terms.viscosity_c is not None:
+            self.apply_xsph_viscosity(nbrs)
+        self.commit_positions()
+        self.tick += 1
+        return used, error
+
+    def measure_density(self) -> None:
+        """Density ratio of the committed positions (for output and metrics)."""
+        self.compute_densities(self.grid.neighbours)
+
+    # ------------------------------------------------------------------ maths (ti.func)
+    @ti.func
+    def tie_direction(self, i, j):
+        """A unit vector, antisymmetric in (i, j), for exactly coincident particles."""
+        lo, hi = ti.min(self.ids[i], self.ids[j]), ti.max(self.ids[i], self.ids[j])
+        d = ti.Vector.zero(ti.f32, self.dim)
+        for a in ti.static(range(self.dim)):
+            d[a] = hash_unit(ti.u32(self.seed), ti.u32(lo), ti.u32(hi), ti.u32(a)) - 0.5
+        d = d / ti.max(d.norm(), 1e-6)
+        if self.ids[i] > self.ids[j]:
+            d = -d
+        return d
+
+    @ti.func
+    def pair_terms(self, r_sq):
+        """(W, f) with grad W = f r for one pair: the hot loop's single square root."""
+        w, f = 0.0, 0.0
+        if ti.static(self.use_cubic):
+            w, f = cubic_pair(r_sq, self.h, self.cubic_norm)
+        else:
+            w, f = poly6_spiky_pair(r_sq, self.h, self.poly6_norm, self.spiky_norm)
+        return w, f
+
+    @ti.func
+    def neighbour_slot(self, nbrs: ti.template(), i, k, count):
+        """Slot k of i's list, read in whole vectors: past the count it stands for i itself,
+        and `live` is False so that the caller masks it out."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        live = k < count
+        return ti.select(live, nbrs[i * capacity + k], i), live
+
+    @ti.func
+    def pair_at(self, nbrs: ti.template(), x: ti.template(), i, k, count, xi):
+        """Slot k of i's list as the vector loops use it: (j, live, r = xi - x_j, |r|^2, W, f)
+        with grad W = f r."""
+        j, live = self.neighbour_slot(nbrs, i, k, count)
+        r = xi - x[j]
+        r_sq = r.norm_sqr()
+        w, f = self.pair_terms(r_sq)
+        return j, live, r, r_sq, w, f
+
+    @ti.func
+    def padded(self, count):
+        return (count + LANES - 1) // LANES * LANES
+
+    @ti.func
+    def is_tie(self, r_sq):
+        """Exactly (or all but) coincident: grad W has no direction there."""
+        return r_sq < (1e-6 * self.h) ** 2
+
+    @ti.func
+    def tie_gradient_of(self, i, j):
+        return -self.tie_gradient * self.tie_direction(i, j)
+
+    @ti.func
+    def wall_lookup(self, row, rho):
+        """Linear interpolation in a wall table (row c: density, dim + c: gradient)."""
+        u = ti.min(rho / self.h, 1.0) * (WALL_TABLE_SIZE - 1)
+        k = ti.min(ti.cast(u, ti.i32), WALL_TABLE_SIZE - 2)
+        f = u - k
+        return self.wall_table[row, k] * (1.0 - f) + self.wall_table[row, k + 1] * f
+
+    @ti.func
+    def wall_terms(self, x):
+        """Density and grad C of the mirrored lattice beyond the walls (inclusion-exclusion over
+        the walls within reach, so an edge or corner region is counted once)."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        dist = ti.Vector.zero(ti.f32, self.dim)
+        side = ti.Vector.zero(ti.f32, self.dim)
+        near = 0
+        for a in ti.static(range(self.dim)):
+            s_lo, s_hi = x[a] - lo[a], hi[a] - x[a]
+            dist[a] = ti.max(s_lo, 0.0)
+            side[a] = 1.0
+            if s_hi < s_lo:
+                dist[a] = ti.max(s_hi, 0.0)
+                side[a] = -1.0
+            if dist[a] + 0.5 * self.spacing < self.h:
+                near |= 1 << a
+        density = 0.0
+        grad = ti.Vector.zero(ti.f32, self.dim)
+        if near != 0:
+            layers = ti.static(self.wall_layers)
+            for mask in range(1, 1 << self.dim):
+                if mask & near == mask:
+                    bits, sign = 0, -1.0
+                    for a in ti.static(range(self.dim)):
+                        if (mask >> a) & 1:
+                            bits, sign = bits + 1, -sign
+                    for combo in range(layers**self.dim):
+                        offset = ti.Vector.zero(ti.f32, self.dim)
+                        rho_sq, valid, rest = 0.0, True, combo
+                        for a in ti.static(range(self.dim)):
+                            layer = rest % layers
+                            rest //= layers
+                            if (mask >> a) & 1:
+                                r_a = dist[a] + (0.5 + layer) * self.spacing
+                                offset[a] = side[a] * r_a
+                                rho_sq += r_a * r_a
+                            elif layer != 0:
+                                valid = False
+                        if valid and rho_sq < self.h * self.h:
+                            rho = ti.sqrt(rho_sq)
+                            c = self.dim - bits
+                            density += sign * self.wall_lookup(c, rho)
+                            grad -= sign * self.wall_lookup(self.dim + c, rho) * offset / rho
+        return self.rest_volume * density, self.rest_volume * grad
+
+    @ti.func
+    def wall_jitter(self, pid, tick, iteration, axis: ti.template()):
+        """Inward jitter from a hash of (seed, iteration, particle, substep, axis): no RNG state,
+        and no wrap before 2^32 substeps."""
+        jitter = 0.0
+        if ti.static(self.jitter > 0.0):
+            seed = hash_u32(ti.u32(self.seed) ^ hash_u32(ti.u32(iteration)))
+            jitter = self.jitter * hash_unit(seed, ti.u32(pid), ti.u32(tick), ti.u32(axis))
+        return jitter
+
+    @ti.func
+    def project_into_box(self, x, pid, tick, iteration):
+        """Projects a position back inside the walls, jittered inward by a counter-based hash."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        for a in ti.static(range(self.dim)):
+            if x[a] < lo[a] + self.contact:
+                x[a] = lo[a] + self.contact + self.wall_jitter(pid, tick, iteration, a)
+            if x[a] > hi[a] - self.contact:
+                x[a] = hi[a] - self.contact - self.wall_jitter(pid, tick, iteration, a)
+        return x
+
+    @ti.func
+    def tensile_correction(self, w):
+        """s_corr = -k (W(r) / W(dq))^n (eq. 13), from the pair's W."""
+        ratio = w / self.tensile_ref
+        return -self.terms.tensile_k * self.tensile_scale * ratio ** ti.static(self.terms.tensile_n)
+
+    # ------------------------------------------------------------------ phases (ti.kernel)
+    @ti.kernel
+    def predict_positions(self, dt: ti.f32, tick: ti.u32):
+        g = ti.Vector(self.gravity)
+        for i in range(self.n):
+            self.velocities[i] += dt * g
+            x = self.positions[i] + dt * self.velocities[i]
+            self.predicted[i] = self.project_into_box(x, self.ids[i], tick, 0)
+
+    def reorder_particles(self, order) -> None:
+        self.reorder_by_cell(order)
+
+    @ti.func
+    def gather(self, f: ti.template(), scratch: ti.template(), order: ti.template()):
+        for k in range(self.n):
+            scratch[k] = f[order[k]]
+        for k in range(self.n):
+            f[k] = scratch[k]
+
+    @ti.kernel
+    def reorder_by_cell(self, order: ti.template()):
+        """Particle state into cell order, in one launch (launches cost ~0.15 ms here)."""
+        self.gather(self.positions, self.scratch, order)
+        self.gather(self.predicted, self.scratch, order)
+        self.gather(self.velocities, self.scratch, order)
+        self.gather(self.ids, self.scratch_ids, order)
+
+    @ti.kernel
+    def compute_lambdas(self, nbrs: ti.template()):
+        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11).
+
+        The loop over the list is branch-free and stores nothing, so LLVM vectorises it (8
+        lanes): that halved this pass, and recomputing grad W in the position deltas then
+        costs no more than caching it per pair did. Coincident pairs are rare and are added
+        by a scalar loop afterwards."""
+        if ti.static(self.terms.track_error):
+            self.compression_sum[None] = 0
+        for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
+            density, grad_i = self.wall_terms(xi)
+            self.wall_gradients[i] = grad_i
+            density += self.self_density
+            grad_sq, ties = 0.0, 0
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                density += ti.select(live, self.rest_volume * w, 0.0)
+                g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
+                grad_i += g
+                grad_sq += g.norm_sqr()
+                ties += self.live_tie(r_sq, live)
+            if ties > 0:
+                for k in range(count):
+                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
+                        g = self.rest_volume * self.tie_gradient_of(i, j)
+                        grad_i += g
+                        grad_sq += g.norm_sqr()
+            constraint = ti.max(density - 1.0, 0.0)
+            self.density_ratio[i] = density
+            self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
+            if ti.static(self.terms.track_error):
+                self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
+
+    @ti.func
+    def pair_weight(self, i, j, w):
+        """lambda_i + lambda_j (+ s_corr) of eq. 12/14."""
+        weight = self.lambdas[i] + self.lambdas[j]
+        if ti.static(self.use_tensile):
+            weight += self.tensile_correction(w)
+        return weight
+
+    @ti.kernel
+    def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32):
+        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14);
+        then x_i += dp_i with the wall projection (all dp first: Jacobi). Vectorised like
+        compute_lambdas, grad W recomputed from the same positions."""
+        for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
+            # Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
+            # lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably
+            # pumped energy into a resting 3D tank; the half-spacing contact clamp keeps the
+            # bottom row where the lattice puts it instead.
+            dp = self.lambdas[i] * self.wall_gradients[i]
+            ties = 0
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
+                dp += self.pair_weight(i, j, w) * g
+                ties += self.live_tie(r_sq, live)
+            if ties > 0:
+                for k in range(count):
+                    j, _, _, r_sq, w, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
+                        dp += self.pair_weight(i, j, w) * self.rest_volume * \
+                            self.tie_gradient_of(i, j)
+            self.deltas[i] = dp
+        for i in range(self.n):
+            self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
+                                                      self.ids[i], tick, iteration)
+
+    @ti.kernel
+    def update_velocities(self, dt: ti.f32):
+        for i in range(self.n):
+            v = (self.predicted[i] - self.positions[i]) / dt
+            if ti.static(self.use_friction):
+                v = self.wall_friction(self.predicted[i], v, dt)
+            self.velocities[i] = v
+
+    @ti.func
+    def wall_friction(self, x, v, dt):
+        """Wall shear tau = rho c_f |v_t|^2 on the layer one spacing thick touching a wall:
+        dv_t/dt = -c_f |v_t| v_t / d, integrated implicitly (unconditionally stable). Walls move
+        only along their normals, so v_t is already relative to the wall."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        for a in ti.static(range(self.dim)):
+            if x[a] - lo[a] < self.spacing or hi[a] - x[a] < self.spacing:
+                normal = v[a]
+                v[a] = 0.0
+                v = v / (1.0 + self.friction_cf * v.norm() * dt / self.spacing)
+                v[a] = normal
+        return v
+
+    @ti.func
+    def live_gradient(self, r, r_sq, f, live):
+        """grad W = f r on a live slot of a non-coincident pair, else zero (the vector loops;
+        coincident pairs are added by a scalar loop after them)."""
+        return ti.select(live, ti.select(self.is_tie(r_sq), 0.0, f), 0.0) * r
+
+    @ti.func
+    def live_tie(self, r_sq, live):
+        return ti.select(live, ti.select(self.is_tie(r_sq), 1, 0), 0)
+
+    @ti.func
+    def omega_term(self, i, j, g):
+        """V_j v_ij x grad_j W_ij (eq. 15), grad_j W_ij = -g; a scalar (z) in 2D."""
+        v_ij = self.velocities[j] - self.velocities[i]
+        w = self.rest_volume / ti.max(self.density_ratio[j], 1e-3)
+        term = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
+        if ti.static(self.dim == 3):
+            term = w * v_ij.cross(-g)
+        else:
+            term[0] = w * (v_ij[0] * -g[1] - v_ij[1] * -g[0])
+        return term
+
+    @ti.kernel
+    def compute_vorticity(self, nbrs: ti.template()):
+        """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15); vectorised like compute_lambdas."""
+        for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
+            omega = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
+            ties = 0
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                omega += self.omega_term(i, j, self.live_gradient(r, r_sq, f, live))
+                ties += self.live_tie(r_sq, live)
+            if ties > 0:
+                for k in range(count):
+                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
+                        omega += self.omega_term(i, j, self.tie_gradient_of(i, j))
+            self.vorticity[i] = omega
+
+    @ti.func
+    def eta_term(self, j, g):
+        return self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * self.vorticity[j].norm() * g
+
+    @ti.kernel
+    def apply_vorticity_confinement(self, nbrs: ti.template(), dt: ti.f32):
+        """f_i = epsilon (N x omega_i), N = eta/|eta|, eta = grad |omega| (eq. 16)."""
+        for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
+            eta = ti.Vector.zero(ti.f32, self.dim)
+            ties = 0
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                eta += self.eta_term(j, self.live_gradient(r, r_sq, f, live))
+                ties += self.live_tie(r_sq, live)
+            if ties > 0:
+                for k in range(count):
+                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                    if self.is_tie(r_sq):
+                        eta += self.eta_term(j, self.tie_gradient_of(i, j))
+            if eta.norm() > 1e-9:
+                big_n = eta / eta.norm()
+                omega = self.vorticity[i]
+                force = ti.Vector.zero(ti.f32, self.dim)
+                if ti.static(self.dim == 3):
+                    force = big_n.cross(omega)
+                else:
+                    force = ti.Vector([big_n[1] * omega[0], -big_n[0] * omega[0]])
+                self.deltas[i] = dt * self.terms.vorticity_epsilon * force
+            else:
+                self.deltas[i] = ti.zero(eta)
+        for i in range(self.n):
+            self.velocities[i] += self.deltas[i]
+
+    @ti.kernel
+    def apply_xsph_viscosity(self, nbrs: ti.template()):
+        """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted); vectorised."""
+        for i in range(self.n):
+            xi = self.predicted[i]
+            count = self.grid.neighbour_count[i]
+            dv = ti.Vector.zero(ti.f32, self.dim)
+            for k in range(self.padded(count)):
+                j, live, _, _, w, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
+                weight = ti.select(live, self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w,
+                                   0.0)
+                dv += weight * (self.velocities[j] - self.velocities[i])
+            self.deltas[i] = self.terms.viscosity_c * dv
+        for i in range(self.n):
+            self.velocities[i] += self.deltas[i]
+
+    @ti.kernel
+    def commit_positions(self):
+        for i in range(self.n):
+            self.positions[i] = self.predicted[i]
+
+    @ti.kernel
+    def compute_densities(self, nbrs: ti.template()):
+        for i in range(self.n):
+            xi = self.positions[i]
+            count = self.grid.neighbour_count[i]
+            density, _ = self.wall_terms(xi)
+            density += self.self_density
+            for k in range(self.padded(count)):
+                j, live, _, _, w, _ = self.pair_at(nbrs, self.positions, i, k, count, xi)
+                density += ti.select(live, self.rest_volume * w, 0.0)
+            self.density_ratio[i] = density
