@@ -346,7 +346,7 @@ class _progress:
 
 
 from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
-from .look.commands import plot, preview  # noqa: E402
+from .look.commands import plot, preview, surface  # noqa: E402
 
-for _command in (scenes, preview, plot):
+for _command in (scenes, preview, plot, surface):
     main.add_command(_command)

@@ -145,9 +145,20 @@ class Pusher:
 
 
 @dataclass(frozen=True)
+class Surface:
+    """A surface mesh per frame by splashsurf (the `surface` extra); lengths in particle radii
+    (half the spacing), as splashsurf takes them."""
+
+    smoothing_length: float = 2.0  # SPH smoothing length; its support, 2x this, is our kernel's
+    cube_size: float = 0.75  # marching-cubes cell edge
+    iso: float = 0.6  # iso value of the interpolated fluid fraction (1 inside the bulk)
+
+
+@dataclass(frozen=True)
 class Output:
     attributes: tuple[str, ...] = ("velocity", "density")
     checkpoint_every: int = 10  # frames between checkpoints; 0 = never
+    surface: Surface | None = None  # surface_NNNN.ply beside each frame; None = none
 
 
 @dataclass(frozen=True)
@@ -170,6 +181,8 @@ class Scene:
         d.pop("source")
         if d["solver"]["wall_friction"] is None:
             del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
+        if d["output"]["surface"] is None:
+            del d["output"]["surface"]
         return d
 
     def physics_hash(self) -> str:
@@ -385,10 +398,24 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
                                         f"got unknown attribute {a!r}")
     if len(set(attrs)) != len(attrs):
         raise t.error("attributes", "lists an attribute twice")
-    output = Output(attributes=tuple(attrs), checkpoint_every=t.int("checkpoint_every", 10, lo=0))
+    output = Output(attributes=tuple(attrs), checkpoint_every=t.int("checkpoint_every", 10, lo=0),
+                    surface=_surface(t, dim))
     t.done()
     root.done()
     return Scene(info, domain, fluid, solver, pusher, output, source=src)
+
+
+def _surface(t: _Table, dim: int) -> Surface | None:
+    s = t.table("surface")
+    if s is None:
+        return None
+    if dim != 3:
+        raise t.error("surface", "surfaces are 3D; a 2D scene cannot have one (remove the key)")
+    surface = Surface(smoothing_length=s.float("smoothing_length", 2.0, lo=1.0, hi=8.0),
+                      cube_size=s.float("cube_size", 0.75, lo=0.25, hi=4.0),
+                      iso=s.float("iso", 0.6, lo=0.0, lo_open=True, hi=2.0))
+    s.done()
+    return surface
 
 
 def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:

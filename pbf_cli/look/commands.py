@@ -149,10 +149,56 @@ def plot(directory, out, size):
     click.echo(f"wrote {path}")
 
 
+@click.command()
+@click.argument("directory", type=click.Path(path_type=Path))
+@frames_option
+@every_option
+@click.option("--smoothing-length", type=click.FloatRange(1.0, 8.0), default=None,
+              help="SPH smoothing length in particle radii [default: the run's "
+                   "output.surface, else 2.0].")
+@click.option("--cube-size", type=click.FloatRange(0.25, 4.0), default=None,
+              help="Marching-cubes cell in particle radii [default: the run's, else 0.75].")
+@click.option("--iso", type=click.FloatRange(0.0, 2.0, min_open=True), default=None,
+              help="Iso value of the fluid fraction [default: the run's, else 0.6].")
+def surface(directory, frames, every, smoothing_length, cube_size, iso):
+    """Write surface_NNNN.ply (a triangle mesh with vertex normals and the fluid velocity) beside
+    frames of the 3D run in DIRECTORY, listed in its manifest. Needs the 'surface' extra."""
+    import dataclasses
+
+    require("surface", "pbf surface")
+    with _look_errors():
+        from .run_folder import Run
+        from .surface import settings_of, surface_run
+
+        run = Run.open(directory)
+        base = settings_of(run)
+        given = {k: v for k, v in (("smoothing_length", smoothing_length),
+                                   ("cube_size", cube_size), ("iso", iso)) if v is not None}
+        settings = dataclasses.replace(base, **given)
+        entries = run.select(frames, every)
+        progress = _Progress("surface", len(entries))
+        try:
+            done = surface_run(directory, frames, every, settings, progress)
+        except OSError as e:
+            from ..cli import RunFailed
+
+            raise RunFailed(f"{directory}: {e.strerror or e}") from None
+        finally:
+            progress.close()
+    seconds = sum(e["surface_seconds"] for e in done)
+    click.echo(f"wrote {len(done)} surfaces to {run.directory} in {seconds:.2f} s "
+               f"({seconds / max(len(done), 1):.2f} s per frame)")
+
+
 def frame_outputs(scene, out: Path, preview_every: int | None):
-    """What `pbf run` writes beside each frame (previews), as one Job.after_write hook, or
+    """What `pbf run` writes beside each frame (surfaces, previews), as one Job.after_write hook, or
     None; a missing extra is refused here, before anything is simulated."""
     hooks = []
+    if scene.output.surface is not None:
+        require("surface", f"{scene.source}: output.surface")
+        from .surface import RunSurfaces
+
+        hooks.append(RunSurfaces(out, scene.output.surface))
     if preview_every:
         require("plot", "pbf run --preview-every")
         from .preview import RunPreviews
