@@ -4,6 +4,7 @@ installed by `make test`), on real runs of the shared tiny scenes."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -234,3 +235,23 @@ def test_missing_extras_are_named_in_one_line(run3d, tmp_path):
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and f"pip install 'pbf[{extra}]'" in lines[0], p.stderr
     assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+# --------------------------------------------------------------------------- Blender
+
+
+@pytest.mark.skipif(shutil.which("blender") is None,
+                    reason="Blender is not installed here (apt-get install blender); the "
+                           "import of a points frame and a surface frame is checked where it is")
+def test_blender_imports_a_points_frame_and_a_surface_frame(run3d):
+    frame, surf = run3d / "frame_0004.ply", run3d / "surface_0004.ply"
+    p = subprocess.run(["blender", "-b", "--factory-startup", "--python",
+                        str(ROOT / "tests" / "blender_count.py"), "--", str(frame), str(surf)],
+                       capture_output=True, text=True, timeout=300)
+    got = [json.loads(line.split(" ", 1)[1]) for line in p.stdout.splitlines()
+           if line.startswith("PBF-BLENDER ")]
+    assert len(got) == 2, (p.returncode, p.stdout[-3000:], p.stderr[-3000:])
+    points = trimesh.load(str(frame), file_type="ply", process=False)
+    mesh = trimesh.load(str(surf), file_type="ply", process=False)
+    assert got[0]["vertices"] == len(points.vertices) and got[0]["faces"] == 0
+    assert got[1]["vertices"] == len(mesh.vertices) and got[1]["faces"] == len(mesh.faces)

@@ -1,1 +1,0 @@
-"""Looking at a run: frame previews, run plots and surface meshes (optional extras)."""
