@@ -290,7 +290,8 @@ def preview_name(index: int) -> str:
 
 def contact_sheet(images: list[np.ndarray], columns: int | None = None,
                   width: int = 1920) -> np.ndarray:
-    """Frames side by side in a grid, scaled so the sheet is `width` pixels wide."""
+    """Frames side by side in a grid, shrunk if needed so the sheet is at most `width` pixels
+    wide."""
     from PIL import Image
 
     n = len(images)
@@ -299,7 +300,7 @@ def contact_sheet(images: list[np.ndarray], columns: int | None = None,
     cols = min(cols, n)
     rows = math.ceil(n / cols)
     h, w = images[0].shape[:2]
-    tw = max(1, width // cols)
+    tw = max(1, min(w, width // cols))
     th = max(1, round(h * tw / w))
     sheet = Image.new("RGB", (tw * cols, th * rows), "white")
     for k, im in enumerate(images):
