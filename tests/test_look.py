@@ -255,3 +255,19 @@ def test_blender_imports_a_points_frame_and_a_surface_frame(run3d):
     mesh = trimesh.load(str(surf), file_type="ply", process=False)
     assert got[0]["vertices"] == len(points.vertices) and got[0]["faces"] == 0
     assert got[1]["vertices"] == len(mesh.vertices) and got[1]["faces"] == len(mesh.faces)
+
+
+def test_surfaces_and_previews_count_as_a_runs_outputs(tmp_path, write_scene):
+    """A folder holding a run's surfaces or previews is refused without --overwrite (before
+    Taichi starts), and a fresh run's clean-up removes them with the frames."""
+    from pbf_cli.job import clear_output
+
+    out = tmp_path / "out"
+    (out / "preview").mkdir(parents=True)
+    (out / "preview" / "frame_0000.png").write_bytes(b"png")
+    (out / "surface_0003.ply").write_bytes(b"ply")
+    (out / "notes.txt").write_text("the user's")
+    src = write_scene(to_toml(TINY_3D))
+    one_line_error(pbf("run", src, "--out", out), "--overwrite")
+    clear_output(out)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
