@@ -7,6 +7,7 @@ one line (exit 2).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import sys
 from pathlib import Path
@@ -28,21 +29,16 @@ def require(extra: str, what: str) -> None:
                            f"installed): pip install 'pbf[{extra}]'") from None
 
 
+@contextlib.contextmanager
 def _look_errors():
-    """Context manager: LookError -> exit 2 with its one line."""
-    import contextlib
-
+    """LookError (bad input) -> exit 2 with its one line."""
     from ..cli import BadInput
     from .run_folder import LookError
 
-    @contextlib.contextmanager
-    def mapped():
-        try:
-            yield
-        except LookError as e:
-            raise BadInput(str(e)) from None
-
-    return mapped()
+    try:
+        yield
+    except LookError as e:
+        raise BadInput(str(e)) from None
 
 
 class _Progress:

@@ -105,7 +105,7 @@ class Run:
                 entries = [e for e in entries if e["frame"] in set(wanted)]
             else:
                 a, b = wanted
-                entries = [e for e in entries if a <= e["frame"] <= (b if b is not None else a + 10**9)]
+                entries = [e for e in entries if e["frame"] >= a and (b is None or e["frame"] <= b)]
                 if not entries:
                     raise LookError(f"--frames: no frame of {self.directory} lies in {frames}")
         return entries[::every]
