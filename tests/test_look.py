@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from PIL import Image
 
 from pbf_cli.cli import main
-from pbf_cli.look.preview import splat
+from pbf_cli.look.splat import splat
 from pbf_cli.look.run_folder import Frame
 from pbf_cli.look.surface import encode_surface, reconstruct
 from pbf_cli.scene import Surface
