@@ -23,10 +23,11 @@ class RunFailed(click.ClickException):
 
 
 def _load(path: str):
+    from .bundled import resolve_scene
     from .scene import SceneError, load_scene
 
     try:
-        return load_scene(path)
+        return load_scene(resolve_scene(path))
     except SceneError as e:
         raise BadInput(str(e)) from None
 
@@ -60,7 +61,11 @@ def main() -> None:
                    "density, ETA; checkpoints; errors) for farm log parsers.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress and no closing line.")
 @click.option("--verbose", "-v", is_flag=True, help="Show Taichi's banner and logs on stderr.")
-def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet, verbose):
+@click.option("--preview-every", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Also draw every Nth frame as DIR/preview/frame_NNNN.png as it is written "
+                   "(listed in the manifest; needs the 'plot' extra).")
+def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet, verbose,
+        preview_every):
     """Simulate SCENE and write one PLY point cloud per frame into --out.
 
     Exit codes: 0 ok (or nothing left to do), 1 runtime failure (blow-up, disk full, unwritable
@@ -71,7 +76,8 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
 
     log = JsonLog(frames=not quiet) if log_format == "json" else None
     try:
-        _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose)
+        _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
+             preview_every)
     except click.ClickException as e:
         if log is None:
             raise
@@ -79,7 +85,8 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
         click.get_current_context().exit(e.exit_code)
 
 
-def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose):
+def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
+         preview_every=None):
     from .job import (Job, JobInterrupted, OutputError, OutputUnwritable, check_capacity,
                       frame_range)
     from .joblog import text_event
@@ -94,11 +101,14 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
             raise BadInput(f"--frames: {e}") from None
         sc = sc.with_frames(last)
     emit = log.event if log is not None else (None if quiet else text_event)
+    from .look.commands import frame_outputs
+
+    after_write = frame_outputs(sc, out, preview_every)
     try:
         layout, _ = check_capacity(sc)
         warnings = _preflight(sc, layout)
         job = Job(sc, out, layout, first=first, overwrite=overwrite, resume=resume,
-                  on_event=emit).open()
+                  on_event=emit, after_write=after_write).open()
     except OutputUnwritable as e:
         raise RunFailed(str(e)) from None
     except (SceneError, OutputError) as e:
@@ -286,8 +296,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="bench_out",
               show_default=True, help="Folder for scenes.csv, bench.csv and pareto.png.")
 @click.option("--scene", "scenes", multiple=True, type=click.Path(dir_okay=False),
-              help="Scene to time (repeatable) [default: configs/dam_break_3d.toml and "
-                   "configs/paper_2d.toml].")
+              help="Scene file or bundled scene name to time (repeatable) [default: "
+                   "dam_break_3d and paper_2d].")
 @click.option("--substeps", type=click.IntRange(min=1), default=100, show_default=True,
               help="Substeps timed per scene, after a warm-up frame (100 = 0.2 s of "
                    "dam_break_3d: its block falls 5 cm before it lands).")
@@ -356,3 +366,10 @@ class _progress:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
+from .look.commands import plot, preview, surface  # noqa: E402
+
+for _command in (scenes, preview, plot, surface):
+    main.add_command(_command)
