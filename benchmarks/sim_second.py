@@ -1,0 +1,125 @@
+"""Wall time per simulated second, paired: checkouts and solver settings side by side.
+
+    git worktree add /tmp/pbf-aeba429 aeba429
+    .venv/bin/python benchmarks/sim_second.py /tmp/pbf-aeba429 . [.:relaxation=0.1] \
+        [--scene configs/dam_break_3d.toml] [--seconds 1.0] [--repeat 3]
+
+Each VARIANT is a folder holding pbf_cli/, optionally followed by `:key=value,...` solver
+overrides. Every variant simulates the same scene with the headline settings of issue 12 laid
+over it (error target 0.1 % mean compression, CFL 0.4, at least `--min-substeps` per frame, so
+dt <= 5 ms at 50 fps), from 0 to `--seconds`, in one process: frames alternate between the
+variants (order flipped every frame), so the machine's drift hits all alike. Older checkouts
+pick a frame's substeps from its start speed (`advance_frame(max_speed)`); newer ones step by
+CFL substep by substep (`advance_frame()`); both are driven as their own `pbf run` drives them.
+
+Prints per variant and repeat: wall seconds per simulated second (the first frame, which
+compiles the kernels, is timed apart and left out), mean substeps per frame and iterations per
+substep, and the mean and max compression over the frames (from the positions, metrics.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import inspect
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HEADLINE = {"max_density_error": 0.001, "cfl": 0.4, "max_substeps": 256}
+
+
+def parse_variant(text: str) -> tuple[Path, dict]:
+    path, _, rest = text.partition(":")
+    overrides = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        overrides[key] = float(value) if any(c in value for c in ".e") else int(value)
+    return Path(path), overrides
+
+
+class Variant:
+    def __init__(self, k: int, checkout: Path, overrides: dict, scene_path: str, min_substeps: int):
+        self.label = f"{checkout}" + (":" + ",".join(f"{a}={b}" for a, b in overrides.items())
+                                      if overrides else "")
+        self.runner = importlib.import_module(f"pbf_variant{k}.runner")
+        scene = importlib.import_module(f"pbf_variant{k}.scene").load_scene(scene_path)
+        solver = dataclasses.replace(scene.solver, substeps=min_substeps,
+                                     **{**HEADLINE, **overrides})
+        if "guard" in {f.name for f in dataclasses.fields(solver)}:
+            solver = dataclasses.replace(solver, guard=False)  # measure, never stop
+        self.scene = dataclasses.replace(scene, solver=solver)
+        self.old_api = "max_speed" in inspect.signature(self.runner.Simulation.advance_frame).parameters
+
+    def start(self) -> None:
+        self.sim = self.runner.Simulation(self.scene)
+        self.wall, self.substeps, self.iterations, self.mean_c, self.max_c = 0.0, [], [], [], []
+
+    def frame(self, timed: bool) -> None:
+        sim = self.sim
+        t0 = time.perf_counter()
+        if self.old_api:
+            v = sim.state()["velocities"]
+            speed = float(np.sqrt((v.astype(np.float64) ** 2).sum(axis=1).max(initial=0.0)))
+            substeps, iterations, error = sim.advance_frame(speed)
+            state = sim.state()
+            stats = sim.frame_stats(state, substeps, iterations, error)
+        else:
+            step = sim.advance_frame()
+            substeps, iterations = step.substeps, step.iterations
+            state = sim.state()
+            stats = sim.frame_stats(state, step)
+        if timed:
+            self.wall += time.perf_counter() - t0
+            self.substeps.append(substeps)
+            self.iterations.append(iterations * substeps)
+            self.mean_c.append(stats["mean_compression"])
+            self.max_c.append(stats["max_compression"])
+
+    def row(self, frames: int) -> str:
+        simulated = frames * self.sim.frame_dt
+        return (f"{self.label:40s} {self.wall / simulated:7.2f} s/s  "
+                f"substeps/frame {statistics.mean(self.substeps):5.1f}  "
+                f"iterations/substep {sum(self.iterations) / sum(self.substeps):5.2f}  "
+                f"compression mean {100 * statistics.mean(self.mean_c):.3f} % "
+                f"max {100 * max(self.max_c):.2f} %")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("variants", nargs="+", help="CHECKOUT[:key=value,...]")
+    ap.add_argument("--scene", default="configs/dam_break_3d.toml")
+    ap.add_argument("--seconds", type=float, default=1.0)
+    ap.add_argument("--min-substeps", type=int, default=4)
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+
+    staging = Path(tempfile.mkdtemp(prefix="pbf-sim-second-"))
+    parsed = [parse_variant(v) for v in args.variants]
+    for k, (checkout, _) in enumerate(parsed):
+        shutil.copytree(checkout / "pbf_cli", staging / f"pbf_variant{k}")
+    sys.path.insert(0, str(staging))
+    importlib.import_module("pbf_variant0.backend").init_taichi("cpu", None)
+    variants = [Variant(k, c, o, args.scene, args.min_substeps) for k, (c, o) in enumerate(parsed)]
+    frames = int(round(args.seconds * variants[0].scene.scene.fps))
+    for repeat in range(args.repeat):
+        for v in variants:
+            v.start()
+            v.frame(timed=False)  # compiles the kernels
+        for f in range(1, frames):
+            for v in (variants if f % 2 else reversed(variants)):
+                v.frame(timed=True)
+        print(f"repeat {repeat + 1}: frames 1..{frames - 1} of {args.scene}", flush=True)
+        for v in variants:
+            print("  " + v.row(frames - 1), flush=True)
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
