@@ -48,10 +48,21 @@ def unguarded(scene):
     return dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, guard=False))
 
 
+# The bundled scenes that run in the default mode, as they ran in fixed mode before it existed
+# (substeps x iterations): a healthy fixed-mode run must not trip the guard either.
+FIXED_BEFORE = {"paper_2d": (10, 5), "paper_3d": (8, 4), "dam_break_2d": (32, 4)}
+
+
 def cases(frames: int):
     for path in sorted((ROOT / "configs").glob("*.toml")):
         sc = load_scene(path)
-        yield path.stem, sc.with_frames(min(frames, sc.scene.frames) if frames else sc.scene.frames)
+        sc = sc.with_frames(min(frames, sc.scene.frames) if frames else sc.scene.frames)
+        yield path.stem, sc
+        if path.stem in FIXED_BEFORE:
+            substeps, iterations = FIXED_BEFORE[path.stem]
+            yield f"{path.stem} (fixed {substeps} x {iterations})", dataclasses.replace(
+                sc, solver=dataclasses.replace(sc.solver, substeps=substeps, iterations=iterations,
+                                               max_density_error=None, cfl=None))
     yield "dambreak 2D a/20", v.dambreak_scene(v.DamBreakSetup(dim=2, resolution=20))
     for dim in (2, 3):
         setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
