@@ -28,13 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from .boundary import WALL_CONTACT, Boundary  # noqa: F401 - WALL_CONTACT re-exported
 from .grid import LANES, NeighbourGrid
-from .kernels import cubic_pair, hash_u32, hash_unit, poly6_spiky_pair
-from .model import (WALL_TABLE_SIZE, Model, cubic_norm, kernel_grad_mag, kernel_value,
-                    neighbour_capacity, poly6_norm, spiky_grad_norm)
-
-
-WALL_CONTACT = 0.5
+from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
+from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
+                    poly6_norm, spiky_grad_norm)
 
 
 @dataclass(frozen=True)
@@ -69,13 +67,7 @@ class PBFSolver:
         self.tie_gradient = float(kernel_grad_mag(model.kernel, samples, dim, model.h).max())
         self.gravity = [float(g) for g in gravity]
         self.seed = int(seed) & 0xFFFFFFFF
-        self.jitter = float(boundary_jitter) * self.spacing
-        # A particle's centre stays half a spacing off a wall: where the mirrored lattice puts it.
-        self.contact = WALL_CONTACT * self.spacing
-        self.wall_layers = max(int(math.ceil(model.h / model.spacing - 0.5)), 1)
         self.use_tensile = terms.tensile_k is not None
-        self.use_friction = terms.wall_friction is not None
-        self.friction_cf = float(terms.wall_friction or 0.0)
         if self.use_tensile:
             r_sq = (terms.tensile_dq * model.h) ** 2
             self.tensile_ref = float(kernel_value(model.kernel, math.sqrt(r_sq), dim, model.h))
@@ -83,7 +75,6 @@ class PBFSolver:
             # value, mapped by the rest denominator (a bare k would be in 1/m, scale-bound).
             self.tensile_scale = float(1.0 / (model.rest_grad_sq + model.epsilon))
 
-        vec = ti.types.vector(dim, ti.f32)
         self.positions = ti.Vector.field(dim, ti.f32, n)
         self.predicted = ti.Vector.field(dim, ti.f32, n)
         self.velocities = ti.Vector.field(dim, ti.f32, n)
@@ -94,19 +85,15 @@ class PBFSolver:
         self.scratch_ids = ti.field(ti.i32, n)
         self.lambdas = ti.field(ti.f32, n)
         self.density_ratio = ti.field(ti.f32, n)
-        self.box_lo = ti.field(vec, ())
-        self.box_hi = ti.field(vec, ())
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
-        self.wall_table = ti.field(ti.f32, (2 * dim, WALL_TABLE_SIZE))
-        self.wall_table.from_numpy(np.concatenate([model.wall_density, model.wall_gradient])
-                                   .astype(np.float32))
         if terms.vorticity_epsilon is not None:
             self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
         self.grid = NeighbourGrid(dim, n, model.h, domain_min,
                                   [b - a for a, b in zip(domain_min, domain_max)],
                                   capacity=neighbour_capacity(model.rest_neighbours))
-        self._walls = None
-        self.set_walls(domain_min, domain_max)
+        self.boundary = Boundary(model, domain_min, domain_max, seed=seed,
+                                 boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction)
+        self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
     # ------------------------------------------------------------------ state in and out
@@ -118,10 +105,7 @@ class PBFSolver:
         self.ids.from_numpy(np.ascontiguousarray(ids, dtype=np.int32))
 
     def set_walls(self, lo, hi) -> None:
-        walls = (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
-        if walls != self._walls:  # a field write from Python costs a launch: only on a change
-            self.box_lo[None], self.box_hi[None] = walls
-            self._walls = walls
+        self.boundary.set_walls(lo, hi)
 
     def state(self) -> dict[str, np.ndarray]:
         """Positions, velocities and density ratios in particle-id order (float32)."""
@@ -239,81 +223,6 @@ class PBFSolver:
         return -self.tie_gradient * self.tie_direction(i, j)
 
     @ti.func
-    def wall_lookup(self, row, rho):
-        """Linear interpolation in a wall table (row c: density, dim + c: gradient)."""
-        u = ti.min(rho / self.h, 1.0) * (WALL_TABLE_SIZE - 1)
-        k = ti.min(ti.cast(u, ti.i32), WALL_TABLE_SIZE - 2)
-        f = u - k
-        return self.wall_table[row, k] * (1.0 - f) + self.wall_table[row, k + 1] * f
-
-    @ti.func
-    def wall_terms(self, x):
-        """Density and grad C of the mirrored lattice beyond the walls (inclusion-exclusion over
-        the walls within reach, so an edge or corner region is counted once)."""
-        lo, hi = self.box_lo[None], self.box_hi[None]
-        dist = ti.Vector.zero(ti.f32, self.dim)
-        side = ti.Vector.zero(ti.f32, self.dim)
-        near = 0
-        for a in ti.static(range(self.dim)):
-            s_lo, s_hi = x[a] - lo[a], hi[a] - x[a]
-            dist[a] = ti.max(s_lo, 0.0)
-            side[a] = 1.0
-            if s_hi < s_lo:
-                dist[a] = ti.max(s_hi, 0.0)
-                side[a] = -1.0
-            if dist[a] + 0.5 * self.spacing < self.h:
-                near |= 1 << a
-        density = 0.0
-        grad = ti.Vector.zero(ti.f32, self.dim)
-        if near != 0:
-            layers = ti.static(self.wall_layers)
-            for mask in range(1, 1 << self.dim):
-                if mask & near == mask:
-                    bits, sign = 0, -1.0
-                    for a in ti.static(range(self.dim)):
-                        if (mask >> a) & 1:
-                            bits, sign = bits + 1, -sign
-                    for combo in range(layers**self.dim):
-                        offset = ti.Vector.zero(ti.f32, self.dim)
-                        rho_sq, valid, rest = 0.0, True, combo
-                        for a in ti.static(range(self.dim)):
-                            layer = rest % layers
-                            rest //= layers
-                            if (mask >> a) & 1:
-                                r_a = dist[a] + (0.5 + layer) * self.spacing
-                                offset[a] = side[a] * r_a
-                                rho_sq += r_a * r_a
-                            elif layer != 0:
-                                valid = False
-                        if valid and rho_sq < self.h * self.h:
-                            rho = ti.sqrt(rho_sq)
-                            c = self.dim - bits
-                            density += sign * self.wall_lookup(c, rho)
-                            grad -= sign * self.wall_lookup(self.dim + c, rho) * offset / rho
-        return self.rest_volume * density, self.rest_volume * grad
-
-    @ti.func
-    def wall_jitter(self, pid, tick, iteration, axis: ti.template()):
-        """Inward jitter from a hash of (seed, iteration, particle, substep, axis): no RNG state,
-        and no wrap before 2^32 substeps."""
-        jitter = 0.0
-        if ti.static(self.jitter > 0.0):
-            seed = hash_u32(ti.u32(self.seed) ^ hash_u32(ti.u32(iteration)))
-            jitter = self.jitter * hash_unit(seed, ti.u32(pid), ti.u32(tick), ti.u32(axis))
-        return jitter
-
-    @ti.func
-    def project_into_box(self, x, pid, tick, iteration):
-        """Projects a position back inside the walls, jittered inward by a counter-based hash."""
-        lo, hi = self.box_lo[None], self.box_hi[None]
-        for a in ti.static(range(self.dim)):
-            if x[a] < lo[a] + self.contact:
-                x[a] = lo[a] + self.contact + self.wall_jitter(pid, tick, iteration, a)
-            if x[a] > hi[a] - self.contact:
-                x[a] = hi[a] - self.contact - self.wall_jitter(pid, tick, iteration, a)
-        return x
-
-    @ti.func
     def tensile_correction(self, w):
         """s_corr = -k (W(r) / W(dq))^n (eq. 13), from the pair's W."""
         ratio = w / self.tensile_ref
@@ -326,7 +235,7 @@ class PBFSolver:
         for i in range(self.n):
             self.velocities[i] += dt * g
             x = self.positions[i] + dt * self.velocities[i]
-            self.predicted[i] = self.project_into_box(x, self.ids[i], tick, 0)
+            self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0)
 
     def reorder_particles(self, order) -> None:
         self.reorder_by_cell(order)
@@ -346,37 +255,61 @@ class PBFSolver:
         self.gather(self.velocities, self.scratch, order)
         self.gather(self.ids, self.scratch_ids, order)
 
+    @ti.func
+    def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
+                 ties: ti.template()):
+        """acc + sum over i's neighbours of term(i, j, live, W_ij, grad W_ij, tie): the one pair
+        loop of every pass. The loop over the list is branch-free and stores nothing, so LLVM
+        vectorises it (8 lanes; slots past the count are masked by `live`, grad W is zero
+        there and for coincident pairs). Coincident pairs have no gradient direction; they
+        are rare and, when `ties`, a scalar loop afterwards adds them with a hashed
+        antisymmetric direction (term called with tie=True)."""
+        xi = x[i]
+        count = self.grid.neighbour_count[i]
+        n_ties = 0
+        for k in range(self.padded(count)):
+            j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+            acc += term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+            if ti.static(ties):
+                n_ties += self.live_tie(r_sq, live)
+        if ti.static(ties):
+            if n_ties > 0:
+                for k in range(count):
+                    j, _, _, r_sq, w, _ = self.pair_at(nbrs, x, i, k, count, xi)
+                    if self.is_tie(r_sq):
+                        acc += term(i, j, True, w, self.tie_gradient_of(i, j), True)
+        return acc
+
+    @ti.func
+    def lambda_term(self, i, j, live, w, g, tie: ti.template()):
+        """(V0 W, V0 grad W, |V0 grad W|^2) of one pair, packed (density, grad C_i, sum |grad|^2)."""
+        out = ti.Vector.zero(ti.f32, self.dim + 2)
+        gv = self.rest_volume * g
+        if ti.static(not tie):
+            out[0] = ti.select(live, self.rest_volume * w, 0.0)
+        for a in ti.static(range(self.dim)):
+            out[1 + a] = gv[a]
+        out[self.dim + 1] = gv.norm_sqr()
+        return out
+
     @ti.kernel
     def compute_lambdas(self, nbrs: ti.template()):
-        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11).
-
-        The loop over the list is branch-free and stores nothing, so LLVM vectorises it (8
-        lanes): that halved this pass, and recomputing grad W in the position deltas then
-        costs no more than caching it per pair did. Coincident pairs are rare and are added
-        by a scalar loop afterwards."""
+        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11); the solids'
+        density and gradient come from the boundary."""
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
         for i in range(self.n):
-            xi = self.predicted[i]
-            count = self.grid.neighbour_count[i]
-            density, grad_i = self.wall_terms(xi)
+            density, grad_i = self.boundary.terms(self.predicted[i])
             self.wall_gradients[i] = grad_i
-            density += self.self_density
-            grad_sq, ties = 0.0, 0
-            for k in range(self.padded(count)):
-                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                density += ti.select(live, self.rest_volume * w, 0.0)
-                g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
-                grad_i += g
-                grad_sq += g.norm_sqr()
-                ties += self.live_tie(r_sq, live)
-            if ties > 0:
-                for k in range(count):
-                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                    if self.is_tie(r_sq):
-                        g = self.rest_volume * self.tie_gradient_of(i, j)
-                        grad_i += g
-                        grad_sq += g.norm_sqr()
+            acc = ti.Vector.zero(ti.f32, self.dim + 2)
+            acc[0] = density + self.self_density
+            for a in ti.static(range(self.dim)):
+                acc[1 + a] = grad_i[a]
+            acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True)
+            density = acc[0]
+            grad_sq = acc[self.dim + 1]
+            for a in ti.static(range(self.dim)):
+                grad_i[a] = acc[1 + a]
             constraint = ti.max(density - 1.0, 0.0)
             self.density_ratio[i] = density
             self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
@@ -391,57 +324,31 @@ class PBFSolver:
             weight += self.tensile_correction(w)
         return weight
 
+    @ti.func
+    def delta_term(self, i, j, live, w, g, tie: ti.template()):
+        return self.pair_weight(i, j, w) * (self.rest_volume * g)
+
     @ti.kernel
     def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32):
-        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the walls (eq. 12, 14);
-        then x_i += dp_i with the wall projection (all dp first: Jacobi). Vectorised like
-        compute_lambdas, grad W recomputed from the same positions."""
+        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the solids (eq. 12,
+        14); then x_i += dp_i with the boundary projection (all dp first: Jacobi)."""
         for i in range(self.n):
-            xi = self.predicted[i]
-            count = self.grid.neighbour_count[i]
             # Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
             # lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably
             # pumped energy into a resting 3D tank; the half-spacing contact clamp keeps the
             # bottom row where the lattice puts it instead.
             dp = self.lambdas[i] * self.wall_gradients[i]
-            ties = 0
-            for k in range(self.padded(count)):
-                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                g = self.rest_volume * self.live_gradient(r, r_sq, f, live)
-                dp += self.pair_weight(i, j, w) * g
-                ties += self.live_tie(r_sq, live)
-            if ties > 0:
-                for k in range(count):
-                    j, _, _, r_sq, w, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                    if self.is_tie(r_sq):
-                        dp += self.pair_weight(i, j, w) * self.rest_volume * \
-                            self.tie_gradient_of(i, j)
-            self.deltas[i] = dp
+            self.deltas[i] = self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True)
         for i in range(self.n):
-            self.predicted[i] = self.project_into_box(self.predicted[i] + self.deltas[i],
+            self.predicted[i] = self.boundary.project(self.predicted[i],
+                                                      self.predicted[i] + self.deltas[i],
                                                       self.ids[i], tick, iteration)
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
         for i in range(self.n):
             v = (self.predicted[i] - self.positions[i]) / dt
-            if ti.static(self.use_friction):
-                v = self.wall_friction(self.predicted[i], v, dt)
-            self.velocities[i] = v
-
-    @ti.func
-    def wall_friction(self, x, v, dt):
-        """Wall shear tau = rho c_f |v_t|^2 on the layer one spacing thick touching a wall:
-        dv_t/dt = -c_f |v_t| v_t / d, integrated implicitly (unconditionally stable). Walls move
-        only along their normals, so v_t is already relative to the wall."""
-        lo, hi = self.box_lo[None], self.box_hi[None]
-        for a in ti.static(range(self.dim)):
-            if x[a] - lo[a] < self.spacing or hi[a] - x[a] < self.spacing:
-                normal = v[a]
-                v[a] = 0.0
-                v = v / (1.0 + self.friction_cf * v.norm() * dt / self.spacing)
-                v[a] = normal
-        return v
+            self.velocities[i] = self.boundary.friction(self.predicted[i], v, dt)
 
     @ti.func
     def live_gradient(self, r, r_sq, f, live):
@@ -454,57 +361,35 @@ class PBFSolver:
         return ti.select(live, ti.select(self.is_tie(r_sq), 1, 0), 0)
 
     @ti.func
-    def omega_term(self, i, j, g):
+    def omega_term(self, i, j, live, w, g, tie: ti.template()):
         """V_j v_ij x grad_j W_ij (eq. 15), grad_j W_ij = -g; a scalar (z) in 2D."""
         v_ij = self.velocities[j] - self.velocities[i]
-        w = self.rest_volume / ti.max(self.density_ratio[j], 1e-3)
+        vol = self.rest_volume / ti.max(self.density_ratio[j], 1e-3)
         term = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
         if ti.static(self.dim == 3):
-            term = w * v_ij.cross(-g)
+            term = vol * v_ij.cross(-g)
         else:
-            term[0] = w * (v_ij[0] * -g[1] - v_ij[1] * -g[0])
+            term[0] = vol * (v_ij[0] * -g[1] - v_ij[1] * -g[0])
         return term
 
     @ti.kernel
     def compute_vorticity(self, nbrs: ti.template()):
-        """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15); vectorised like compute_lambdas."""
+        """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15)."""
         for i in range(self.n):
-            xi = self.predicted[i]
-            count = self.grid.neighbour_count[i]
             omega = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
-            ties = 0
-            for k in range(self.padded(count)):
-                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                omega += self.omega_term(i, j, self.live_gradient(r, r_sq, f, live))
-                ties += self.live_tie(r_sq, live)
-            if ties > 0:
-                for k in range(count):
-                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                    if self.is_tie(r_sq):
-                        omega += self.omega_term(i, j, self.tie_gradient_of(i, j))
-            self.vorticity[i] = omega
+            self.vorticity[i] = self.pair_sum(nbrs, self.predicted, i, omega, self.omega_term,
+                                              True)
 
     @ti.func
-    def eta_term(self, j, g):
+    def eta_term(self, i, j, live, w, g, tie: ti.template()):
         return self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * self.vorticity[j].norm() * g
 
     @ti.kernel
     def apply_vorticity_confinement(self, nbrs: ti.template(), dt: ti.f32):
         """f_i = epsilon (N x omega_i), N = eta/|eta|, eta = grad |omega| (eq. 16)."""
         for i in range(self.n):
-            xi = self.predicted[i]
-            count = self.grid.neighbour_count[i]
-            eta = ti.Vector.zero(ti.f32, self.dim)
-            ties = 0
-            for k in range(self.padded(count)):
-                j, live, r, r_sq, w, f = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                eta += self.eta_term(j, self.live_gradient(r, r_sq, f, live))
-                ties += self.live_tie(r_sq, live)
-            if ties > 0:
-                for k in range(count):
-                    j, _, _, r_sq, _, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                    if self.is_tie(r_sq):
-                        eta += self.eta_term(j, self.tie_gradient_of(i, j))
+            eta = self.pair_sum(nbrs, self.predicted, i, ti.Vector.zero(ti.f32, self.dim),
+                                self.eta_term, True)
             if eta.norm() > 1e-9:
                 big_n = eta / eta.norm()
                 omega = self.vorticity[i]
@@ -519,18 +404,17 @@ class PBFSolver:
         for i in range(self.n):
             self.velocities[i] += self.deltas[i]
 
+    @ti.func
+    def xsph_term(self, i, j, live, w, g, tie: ti.template()):
+        weight = ti.select(live, self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w, 0.0)
+        return weight * (self.velocities[j] - self.velocities[i])
+
     @ti.kernel
     def apply_xsph_viscosity(self, nbrs: ti.template()):
-        """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted); vectorised."""
+        """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted)."""
         for i in range(self.n):
-            xi = self.predicted[i]
-            count = self.grid.neighbour_count[i]
-            dv = ti.Vector.zero(ti.f32, self.dim)
-            for k in range(self.padded(count)):
-                j, live, _, _, w, _ = self.pair_at(nbrs, self.predicted, i, k, count, xi)
-                weight = ti.select(live, self.rest_volume / ti.max(self.density_ratio[j], 1e-3) * w,
-                                   0.0)
-                dv += weight * (self.velocities[j] - self.velocities[i])
+            dv = self.pair_sum(nbrs, self.predicted, i, ti.Vector.zero(ti.f32, self.dim),
+                               self.xsph_term, False)
             self.deltas[i] = self.terms.viscosity_c * dv
         for i in range(self.n):
             self.velocities[i] += self.deltas[i]
@@ -540,14 +424,14 @@ class PBFSolver:
         for i in range(self.n):
             self.positions[i] = self.predicted[i]
 
+    @ti.func
+    def density_term(self, i, j, live, w, g, tie: ti.template()):
+        return ti.select(live, self.rest_volume * w, 0.0)
+
     @ti.kernel
     def compute_densities(self, nbrs: ti.template()):
         for i in range(self.n):
-            xi = self.positions[i]
-            count = self.grid.neighbour_count[i]
-            density, _ = self.wall_terms(xi)
+            density, _ = self.boundary.terms(self.positions[i])
             density += self.self_density
-            for k in range(self.padded(count)):
-                j, live, _, _, w, _ = self.pair_at(nbrs, self.positions, i, k, count, xi)
-                density += ti.select(live, self.rest_volume * w, 0.0)
-            self.density_ratio[i] = density
+            self.density_ratio[i] = self.pair_sum(nbrs, self.positions, i, density,
+                                                   self.density_term, False)
