@@ -62,9 +62,14 @@ class Simulation:
                                         s.kernel)
         positions, velocities = seed_positions(scene, self.layout)
         self.n = len(positions)
+        obstacles = []
+        if scene.obstacles:
+            from .geometry import obstacle_fields
+
+            obstacles = obstacle_fields(scene, self.layout.spacing, self.model.h)
         self.solver = PBFSolver(self.model, self.n, s.gravity, scene.domain.min, scene.domain.max,
                                 terms_for(scene), seed=scene.scene.seed,
-                                boundary_jitter=s.boundary_jitter)
+                                boundary_jitter=s.boundary_jitter, obstacles=obstacles)
         self.solver.set_state(positions, velocities)
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
@@ -74,12 +79,20 @@ class Simulation:
         self.solver.measure_density()
 
     # ------------------------------------------------------------------ stepping
-    def _move_walls(self, t: float) -> None:
+    def _move_walls(self, t: float, t_from: float | None = None) -> None:
+        """The pusher's wall at t; the obstacles where they are at t_from (the substep's
+        start) and at t."""
         lo, hi = list(self.scene.domain.min), list(self.scene.domain.max)
         p = self.scene.pusher
         if p is not None:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
         self.solver.set_walls(lo, hi)
+        if self.scene.obstacles:
+            from .geometry import obstacle_shifts
+
+            self.solver.boundary.set_obstacle_shifts(
+                obstacle_shifts(self.scene, t if t_from is None else t_from),
+                obstacle_shifts(self.scene, t))
 
     def substeps_for_frame(self, max_speed: float) -> int:
         s = self.scene.solver
@@ -98,7 +111,7 @@ class Simulation:
         total_iterations, error = 0, -1.0
         for k in range(substeps):
             t = (self.frame + (k + 1) / substeps) * self.frame_dt
-            self._move_walls(t)
+            self._move_walls(t, (self.frame + k / substeps) * self.frame_dt)
             used, error = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations)
             total_iterations += used
         if error < 0.0:  # fixed iterations: the step does not read the sum, read it once here

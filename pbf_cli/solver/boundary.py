@@ -10,7 +10,18 @@ The tank walls are an axis-aligned box whose faces the pusher moves (`set_walls`
 wall contributes the density of the mirrored lattice beyond it, a table of lattice sums over the
 lateral lattice as a function of the distance to the wall (model.wall_tables), with edges and
 corners by inclusion-exclusion; a particle's centre is kept half a spacing off each wall, where
-that lattice puts it. Knows nothing of files: it receives numbers and arrays.
+that lattice puts it.
+
+Obstacles are signed distance fields on grids (geometry.sdf_grid, in world axes at t = 0; a
+moving obstacle only translates, so its field is looked up at x - shift(t)). Locally an
+obstacle's surface is treated as a wall: the same table gives its density and gradient at the
+distance d = sdf(x) along n = grad sdf, so fluid resting on an obstacle sits at rest density as
+on the tank floor; and positions are kept d >= half a spacing by a continuous test: the move
+from where the particle was (in the obstacle's frame at that time) to where it goes is sphere-
+traced through the field, and at the first contact only the motion into the surface is removed
+(the tangential part stays), so neither a thin obstacle nor a fast one is tunnelled through.
+With no obstacle all of this compiles out (ti.static). Knows nothing of files: it receives
+numbers and arrays.
 """
 
 
@@ -23,12 +34,15 @@ from .kernels import hash_u32, hash_unit
 from .model import WALL_TABLE_SIZE, Model
 
 WALL_CONTACT = 0.5  # a particle's centre stays this many spacings off a solid
+MARCH_STEPS = 16  # sphere-tracing steps per obstacle and move (then it stops where it got)
 
 
 @ti.data_oriented
 class Boundary:
     def __init__(self, model: Model, domain_min, domain_max, seed: int = 0,
-                 boundary_jitter: float = 0.0, wall_friction=None):
+                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=()):
+        """obstacles: (origin, cell, shape, values) per obstacle, values (points, dim + 1):
+        signed distance and unit outward gradient on the grid (C order)."""
         dim = model.dim
         self.dim = dim
         self.h, self.spacing = float(model.h), float(model.spacing)
@@ -48,6 +62,33 @@ class Boundary:
                                    .astype(np.float32))
         self._walls = None
         self.set_walls(domain_min, domain_max)
+        self.n_obstacles = len(obstacles)
+        self.grids = []  # per obstacle: (origin, 1 / cell, shape, strides, offset, far), static
+        offset, values = 0, []
+        for origin, cell, shape, v in obstacles:
+            strides = tuple(int(np.prod(shape[a + 1:])) for a in range(dim))
+            far = float(np.abs(v[:, 0]).max())
+            self.grids.append((tuple(float(x) for x in origin), 1.0 / float(cell),
+                               tuple(int(x) for x in shape), strides, offset, far))
+            offset += len(v)
+            values.append(v)
+        if self.n_obstacles:
+            self.sdf = ti.Vector.field(dim + 1, ti.f32, offset)
+            self.sdf.from_numpy(np.ascontiguousarray(np.concatenate(values), dtype=np.float32))
+            self.shift = ti.Vector.field(dim, ti.f32, self.n_obstacles)  # now (end of substep)
+            self.shift_from = ti.Vector.field(dim, ti.f32, self.n_obstacles)  # substep start
+            self._shifts = None
+            self.set_obstacle_shifts(np.zeros((self.n_obstacles, dim)),
+                                     np.zeros((self.n_obstacles, dim)))
+
+    def set_obstacle_shifts(self, start, end) -> None:
+        """Translations (from t = 0) of the obstacles at the substep's start and end."""
+        key = (np.asarray(start, dtype=np.float32).tobytes(),
+               np.asarray(end, dtype=np.float32).tobytes())
+        if self.n_obstacles and key != self._shifts:
+            self.shift_from.from_numpy(np.asarray(start, dtype=np.float32))
+            self.shift.from_numpy(np.asarray(end, dtype=np.float32))
+            self._shifts = key
 
     def set_walls(self, lo, hi) -> None:
         walls = (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
@@ -59,12 +100,26 @@ class Boundary:
     @ti.func
     def terms(self, x):
         """(density ratio, grad_{x} C) the solids add at x."""
-        return self.wall_terms(x)
+        density, grad = self.wall_terms(x)
+        if ti.static(self.n_obstacles > 0):
+            d_o, g_o = self.obstacle_terms(x)
+            density += d_o
+            grad += g_o
+        return density, grad
 
     @ti.func
-    def project(self, x_from, x_to, pid, tick, iteration):
-        """x_to put back at least half a spacing off every solid (x_from: where it came from)."""
-        return self.project_into_box(x_to, pid, tick, iteration)
+    def project(self, x_from, x_to, pid, tick, iteration, start: ti.template()):
+        """x_to put back at least half a spacing off every solid. x_from is where the particle
+        was: at the substep's start when `start` (the obstacles were where they were then),
+        else at the current time."""
+        x = self.project_into_box(x_to, pid, tick, iteration)
+        if ti.static(self.n_obstacles > 0):
+            for o in ti.static(range(self.n_obstacles)):
+                was = self.shift_from[o] if ti.static(start) else self.shift[o]
+                x = self.collide(o, x_from - was, x - self.shift[o], pid, tick,
+                                 iteration) + self.shift[o]
+            x = self.project_into_box(x, pid, tick, iteration)  # never through a wall
+        return x
 
     @ti.func
     def friction(self, x, v, dt):
@@ -161,3 +216,91 @@ class Boundary:
                 v = v / (1.0 + self.friction_cf * v.norm() * dt / self.spacing)
                 v[a] = normal
         return v
+
+    # ------------------------------------------------------------------ obstacles
+    @ti.func
+    def sample(self, o: ti.template(), p):
+        """(signed distance, grad) of obstacle o at p in its t = 0 frame, (multi)linear in the
+        grid; beyond the grid: the clamp distance (the field's reach), no gradient."""
+        origin, inv_cell, shape, strides, offset, far = ti.static(self.grids[o])
+        out = ti.Vector.zero(ti.f32, self.dim + 1)
+        out[0] = far
+        u = (p - ti.Vector(origin)) * inv_cell
+        inside = True
+        for a in ti.static(range(self.dim)):
+            if not (u[a] >= 0.0 and u[a] < shape[a] - 1):
+                inside = False
+        if inside:
+            base = ti.Vector.zero(ti.i32, self.dim)
+            f = ti.Vector.zero(ti.f32, self.dim)
+            for a in ti.static(range(self.dim)):
+                base[a] = ti.min(ti.cast(ti.floor(u[a]), ti.i32), shape[a] - 2)
+                f[a] = u[a] - base[a]
+            acc = ti.Vector.zero(ti.f32, self.dim + 1)
+            for corner in ti.static(range(2**self.dim)):
+                w = 1.0
+                idx = offset
+                for a in ti.static(range(self.dim)):
+                    bit = ti.static((corner >> a) & 1)
+                    w *= f[a] if ti.static(bit) else 1.0 - f[a]
+                    idx += (base[a] + bit) * strides[a]
+                acc += w * self.sdf[idx]
+            out = acc
+        return out
+
+    @ti.func
+    def normal_of(self, s):
+        n = ti.Vector.zero(ti.f32, self.dim)
+        for a in ti.static(range(self.dim)):
+            n[a] = s[1 + a]
+        return n / ti.max(n.norm(), 1e-12)
+
+    @ti.func
+    def obstacle_terms(self, x):
+        """Each obstacle as a wall at d = sdf along n: the mirrored lattice's density and
+        gradient (one plane of the wall table, d clamped at 0 as for the walls)."""
+        density = 0.0
+        grad = ti.Vector.zero(ti.f32, self.dim)
+        for o in ti.static(range(self.n_obstacles)):
+            s = self.sample(o, x - self.shift[o])
+            d = ti.max(s[0], 0.0)
+            if d + 0.5 * self.spacing < self.h:
+                n = self.normal_of(s)
+                for layer in ti.static(range(self.wall_layers)):
+                    rho = d + (0.5 + layer) * self.spacing
+                    if rho < self.h:
+                        density += self.wall_lookup(self.dim - 1, rho)
+                        grad -= self.wall_lookup(2 * self.dim - 1, rho) * n
+        return self.rest_volume * density, self.rest_volume * grad
+
+    @ti.func
+    def collide(self, o: ti.template(), a, b, pid, tick, iteration):
+        """The move a -> b (obstacle o's frame) stopped at the obstacle: sphere-traced to the
+        first point p at the contact distance, where the part of b - p into the surface is
+        removed; then b is kept at the contact distance along the gradient."""
+        seg = b - a
+        length = seg.norm()
+        u = seg / ti.max(length, 1e-12)
+        t, hit = 0.0, False
+        p = a
+        for _ in range(MARCH_STEPS):
+            p = a + t * u
+            gap = self.sample(o, p)[0] - self.contact
+            if gap <= 1e-4 * self.spacing:
+                hit = True
+                break
+            t += gap
+            if t >= length:
+                break
+        if t < length and not hit:  # out of steps while grazing: stop where it got
+            hit = True
+        if hit:
+            n = self.normal_of(self.sample(o, p))
+            into = (b - p).dot(n)
+            if into < 0.0:
+                b -= into * n
+        s = self.sample(o, b)
+        if s[0] < self.contact:
+            b += (self.contact - s[0] +
+                  self.wall_jitter(pid, tick, iteration, 2 * self.dim + o)) * self.normal_of(s)
+        return b

@@ -51,7 +51,7 @@ class Terms:
 @ti.data_oriented
 class PBFSolver:
     def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
-                 seed: int = 0, boundary_jitter: float = 0.0):
+                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=()):
         dim = model.dim
         self.model, self.dim, self.n, self.terms = model, dim, n, terms
         self.h, self.spacing = float(model.h), float(model.spacing)
@@ -92,7 +92,8 @@ class PBFSolver:
                                   [b - a for a, b in zip(domain_min, domain_max)],
                                   capacity=neighbour_capacity(model.rest_neighbours))
         self.boundary = Boundary(model, domain_min, domain_max, seed=seed,
-                                 boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction)
+                                 boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
+                                 obstacles=obstacles)
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
@@ -235,7 +236,7 @@ class PBFSolver:
         for i in range(self.n):
             self.velocities[i] += dt * g
             x = self.positions[i] + dt * self.velocities[i]
-            self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0)
+            self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0, True)
 
     def reorder_particles(self, order) -> None:
         self.reorder_by_cell(order)
@@ -342,7 +343,7 @@ class PBFSolver:
         for i in range(self.n):
             self.predicted[i] = self.boundary.project(self.predicted[i],
                                                       self.predicted[i] + self.deltas[i],
-                                                      self.ids[i], tick, iteration)
+                                                      self.ids[i], tick, iteration, False)
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
