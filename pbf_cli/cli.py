@@ -333,3 +333,8 @@ class _progress:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+from .probe import probe  # noqa: E402 - commands in their own modules
+
+main.add_command(probe)

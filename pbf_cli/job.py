@@ -78,6 +78,10 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
                                             "use a smaller spacing or larger blocks")
     need = estimate_memory(scene.dim, layout.particles, layout.spacing, scene.solver.kernel_ratio,
                            scene.domain.size, scene.solver.vorticity is not None)
+    if scene.obstacles:
+        from .geometry import obstacle_memory
+
+        need += obstacle_memory(scene, layout.spacing, scene.solver.kernel_ratio * layout.spacing)
     have = machine_memory()
     if need > 0.8 * have:
         raise SceneError(scene.source, key, f"{layout.particles} particles need about "
@@ -109,7 +113,8 @@ def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
 
 
 def _is_ours(name: str) -> bool:
-    return (name.startswith("frame_") and name.endswith(".ply")) or name in (MANIFEST, "checkpoint")
+    return (name.startswith("frame_") and name.endswith(".ply")) or name in (MANIFEST, "checkpoint",
+                                                                             "obstacles")
 
 
 def clear_output(out: Path) -> None:
@@ -291,11 +296,14 @@ class Job:
             if plan.clear:
                 clear_output(out)
             _remove_temporaries(out)
+            obstacles = self._write_obstacles()
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
                            "particles": sim.n,
                            "resumed_from": plan.start.frame if plan.start else None})
             manifest = self._manifest(sim, digest)
+            if obstacles:
+                manifest.data["obstacles"] = obstacles
             self._write_manifest(manifest)
             exporter = PlyExporter(out, scene.dim, scene.output.attributes,
                                    scene.fluid.rest_density)
@@ -312,9 +320,15 @@ class Job:
                     raise WriteFailed(e.errno, f"cannot write {frame_name(index)}: "
                                                f"{e.strerror or e}") from None
                 now = time.perf_counter()
-                manifest.add_frame({"frame": index, "file": name,
-                                    "time": round(index * sim.frame_dt, 12), "sha256": sha,
-                                    "wall_seconds": round(now - frame_start[0], 6), **stats})
+                entry = {"frame": index, "file": name, "time": round(index * sim.frame_dt, 12),
+                         "sha256": sha, "wall_seconds": round(now - frame_start[0], 6), **stats}
+                if obstacles:
+                    from .io.obstacles import frame_translations
+
+                    moved = frame_translations(scene, index * sim.frame_dt)
+                    if moved:
+                        entry["obstacle_translation"] = moved
+                manifest.add_frame(entry)
                 try:
                     self._write_manifest(manifest)
                 except WriteFailed:
@@ -396,6 +410,16 @@ class Job:
             "checkpoint_every": scene.output.checkpoint_every,
             "jobs": jobs,
         }, kept)
+
+    def _write_obstacles(self) -> list[dict]:
+        if not self.scene.obstacles:
+            return []
+        from .io.obstacles import write_obstacles
+
+        try:
+            return write_obstacles(self.out, self.scene)
+        except OSError as e:
+            raise WriteFailed(e.errno, f"cannot write the obstacles: {e.strerror or e}") from None
 
     def _write_manifest(self, manifest: Manifest) -> None:
         try:

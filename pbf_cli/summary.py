@@ -42,6 +42,11 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         f"terms:       {', '.join(terms) if terms else 'none (density constraint and walls only)'}",
         f"memory:      about {memory / 2**20:.0f} MiB",
     ]
+    if scene.obstacles:
+        from .geometry import describe_obstacles
+
+        lines += describe_obstacles(scene, layout.spacing, model.h)
+        lines.append(f"removed:     {layout.removed} lattice points inside obstacles (not seeded)")
     warnings = []
     depth = max(b.size[1] for b in scene.fluid.blocks)
     g = math.sqrt(sum(x * x for x in s.gravity))
