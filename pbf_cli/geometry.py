@@ -68,7 +68,7 @@ def _read_mesh(path: str, sha256: str) -> tuple[np.ndarray, np.ndarray, bool]:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     if len(faces) == 0 or len(vertices) == 0:
-        raise ValueError("the mesh is empty (no triangles)")
+        raise ValueError("no triangles in it (an empty mesh, or not a mesh file)")
     if not np.isfinite(vertices).all():
         raise ValueError("the mesh has NaN or infinite vertex coordinates")
     closed = bool(trimesh.Trimesh(vertices, faces, process=True).is_watertight)

@@ -10,11 +10,13 @@ import pytest
 from click.testing import CliRunner
 
 from pbf_cli.cli import main
+from pbf_cli.geometry import obstacle_solids
 from pbf_cli.io.ply import read_ply
 from pbf_cli.scene import load_scene
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d"]
+NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d", "obstacle_3d", "fill_3d",
+         "dam_break_obstacle_3d"]
 
 
 def test_the_bundled_scenes_are_there():
@@ -34,6 +36,9 @@ EXPECTED = {  # name: (dimension, particles)
     "paper_3d": (3, 2500),
     "dam_break_2d": (2, None),
     "dam_break_3d": (3, 59_319),
+    "obstacle_3d": (3, 6000),
+    "fill_3d": (3, None),
+    "dam_break_obstacle_3d": (3, 9750),
 }
 
 
@@ -52,7 +57,7 @@ def test_validate_passes_and_summarises(name):
     assert "Traceback" not in result.output
 
 
-@pytest.mark.parametrize("name", ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d"])
+@pytest.mark.parametrize("name", NAMES)
 def test_bundled_scenes_raise_no_compression_warning(name):
     """The bundled scenes use settings that settle: validate has nothing to warn about."""
     result = CliRunner().invoke(main, ["validate", str(CONFIGS / f"{name}.toml")])
@@ -98,10 +103,11 @@ def test_bundled_scene_runs_two_frames(tmp_path, name):
     result = CliRunner().invoke(main, ["run", str(CONFIGS / f"{name}.toml"), "--out", str(out),
                                        "--frames", "2", "--quiet"])
     assert result.exit_code == 0, result.output
-    names = sorted(p.name for p in out.iterdir() if p.name != "checkpoint")
-    assert names == ["frame_0000.ply", "frame_0001.ply", "frame_0002.ply", "manifest.json"]
-    manifest = json.loads((out / "manifest.json").read_text())
     sc = load_scene(CONFIGS / f"{name}.toml")
+    names = sorted(p.name for p in out.iterdir() if p.name != "checkpoint")
+    assert names == ["frame_0000.ply", "frame_0001.ply", "frame_0002.ply", "manifest.json"] + \
+        (["obstacles"] if sc.obstacles else [])
+    manifest = json.loads((out / "manifest.json").read_text())
     lo, hi = np.array(sc.domain.min), np.array(sc.domain.max)
     for entry in manifest["frames"]:
         assert math.isfinite(entry["mean_density_ratio"])
@@ -111,3 +117,20 @@ def test_bundled_scene_runs_two_frames(tmp_path, name):
     pos = np.column_stack([frame["x"], frame["y"], frame["z"]])[:, :sc.dim]
     assert len(pos) == manifest["particles"]
     assert np.isfinite(pos).all() and (pos >= lo - 1e-6).all() and (pos <= hi + 1e-6).all()
+    for solid in obstacle_solids(sc):  # nobody inside an obstacle
+        assert not solid.inside(pos).any()
+
+
+def test_obstacle_scenes_are_what_the_issue_asks():
+    kleefsman = load_scene(CONFIGS / "dam_break_obstacle_3d.toml")
+    assert kleefsman.domain.max == (3.22, 1.0, 1.0)
+    (column,) = kleefsman.fluid.blocks
+    assert (column.min, column.max) == ((1.992, 0.0, 0.0), (3.22, 0.55, 1.0))
+    (box,) = kleefsman.obstacles
+    assert box.shape.box_min == (0.6635, 0.0, 0.2985) and box.shape.box_max == (0.8245, 0.161,
+                                                                                  0.7015)
+    rock = load_scene(CONFIGS / "obstacle_3d.toml")
+    assert rock.obstacles[0].shape.kind == "mesh"
+    assert (CONFIGS / rock.obstacles[0].shape.mesh).stat().st_size < 100_000  # kept small
+    fill = load_scene(CONFIGS / "fill_3d.toml")
+    assert fill.fluid.blocks[0].shape.kind == "mesh"
