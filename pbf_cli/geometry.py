@@ -392,7 +392,7 @@ def _mesh_distance(tris: np.ndarray, spec: GridSpec) -> np.ndarray:
     return best
 
 
-def _offer(best, nearest, flat, tri, tris, spec, chunk: int = 4_000_000) -> None:
+def _offer(best, nearest, flat, tri, tris, spec, chunk: int = 250_000) -> None:
     """best[p] = min(best[p], dist(p, triangle)), remembering the triangle (ties: lower id);
     a triangle whose bounding sphere is no nearer than best[p] is not evaluated."""
     centre = tris.mean(axis=1)

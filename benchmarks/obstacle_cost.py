@@ -1,0 +1,110 @@
+"""What obstacles cost: mesh preprocessing, and the substep with and without the obstacle.
+
+    .venv/bin/python benchmarks/obstacle_cost.py [--triangles 100000] [--substeps 40]
+
+1. Preprocessing of a closed mesh obstacle of about --triangles triangles (a torus 0.34 m
+   across, the size of configs/obstacle_3d.toml's rock) at that scene's spacing: mesh load,
+   the distance field (inside test + distances) and the peak memory it took (tracemalloc).
+2. configs/obstacle_3d.toml against the same scene without its [[obstacle]] table, stepped in
+   alternation in one process (this VM's speed drifts; a paired run sees both alike) from
+   t = 0.5 s, when the front has reached the rock: median ms per substep of each and the
+   median ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def preprocessing(triangles: int) -> None:
+    from pbf_cli.geometry import sdf_bytes, sdf_grid
+    from pbf_cli.scene import load_scene
+
+    minor = 100
+    major = max(triangles // (2 * minor), 3)
+    torus = trimesh.creation.torus(major_radius=0.12, minor_radius=0.05, major_sections=major,
+                                   minor_sections=minor)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        torus.export(tmp / "big.ply")
+        text = (ROOT / "configs" / "obstacle_3d.toml").read_text()
+        text = text.replace('mesh = "meshes/rock.ply"', f'mesh = "{tmp / "big.ply"}"')
+        text = text.replace("translate = [0.65, 0.1, 0.2]", "translate = [0.65, 0.2, 0.2]")
+        (tmp / "scene.toml").write_text(text)
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        sc = load_scene(tmp / "scene.toml")  # reads, checks and transforms the mesh
+        t1 = time.perf_counter()
+        from pbf_cli.geometry import obstacle_solids
+
+        (solid,) = obstacle_solids(sc)
+        spacing = sc.fluid.spacing
+        spec, values = sdf_grid(solid, spacing, sc.solver.kernel_ratio * spacing)
+        t2 = time.perf_counter()
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    print(f"mesh: {solid.faces} triangles, closed {solid.closed}; spacing {spacing} m")
+    print(f"load + checks: {t1 - t0:.2f} s; distance field {'x'.join(map(str, spec.shape))} "
+          f"({spec.points} points): {t2 - t1:.2f} s; solver memory "
+          f"{sdf_bytes(spec) / 2**20:.1f} MiB; peak while preprocessing {peak / 2**20:.0f} MiB")
+
+
+def substep_cost(substeps: int) -> None:
+    from pbf_cli.backend import init_taichi
+    from pbf_cli.runner import Simulation
+    from pbf_cli.scene import load_scene
+
+    init_taichi("cpu", threads=None)
+    with_rock = load_scene(ROOT / "configs" / "obstacle_3d.toml")
+    without = dataclasses.replace(with_rock, obstacles=())
+    sims = {"with the rock": Simulation(with_rock), "without": Simulation(without)}
+    s = with_rock.solver
+    dt = 1.0 / (with_rock.scene.fps * 8)
+    for sim in sims.values():  # compile, and let the front reach the rock (0.5 s)
+        for _ in range(120):
+            sim.solver.step(dt, s.max_iterations, s.max_density_error, s.min_iterations)
+    times = {k: [] for k in sims}
+    iters = {k: 0 for k in sims}
+    import taichi as ti
+
+    for k in range(substeps):
+        order = list(sims) if k % 2 == 0 else list(sims)[::-1]
+        for name in order:
+            ti.sync()
+            t0 = time.perf_counter()
+            used, _ = sims[name].solver.step(dt, s.max_iterations, s.max_density_error,
+                                              s.min_iterations)
+            ti.sync()
+            times[name].append(time.perf_counter() - t0)
+            iters[name] += used
+    a, b = np.array(times["with the rock"]), np.array(times["without"])
+    for name, t in (("with the rock", a), ("without", b)):
+        print(f"{name:14s} {np.median(t) * 1e3:7.2f} ms/substep, "
+              f"{iters[name] / substeps:.2f} iterations/substep")
+    print(f"ratio (with / without), median of paired substeps: {np.median(a / b):.3f}; per "
+          f"iteration: {np.median(a) / iters['with the rock'] / (np.median(b) / iters['without']):.3f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--triangles", type=int, default=100_000)
+    ap.add_argument("--substeps", type=int, default=40)
+    ap.add_argument("--skip-preprocessing", action="store_true")
+    args = ap.parse_args()
+    if not args.skip_preprocessing:
+        preprocessing(args.triangles)
+    substep_cost(args.substeps)
+
+
+if __name__ == "__main__":
+    main()
