@@ -9,6 +9,10 @@
    alternation in one process (this VM's speed drifts; a paired run sees both alike) from
    t = 0.5 s, when the front has reached the rock: median ms per substep of each and the
    median ratio.
+3. (--rest) A 2D tank 0.6 m wide, 0.3 m of water at spacing 0.01 m, a 0.2 x 0.08 m box
+   submerged in it, settled for 1 s (20 substeps per 30 fps frame, error target 0.001): mean
+   compression of the interior, of the layer touching the walls and of the layer touching the
+   box, and the closest any particle centre came to the box.
 """
 
 from __future__ import annotations
@@ -95,12 +99,66 @@ def substep_cost(substeps: int) -> None:
           f"iteration: {np.median(a) / iters['with the rock'] / (np.median(b) / iters['without']):.3f}")
 
 
+REST_SCENE = """
+[scene]
+dimension = 2
+frames = 30
+fps = 30
+[domain]
+min = [0.0, 0.0]
+max = [0.6, 0.6]
+[fluid]
+spacing = 0.01
+[[fluid.block]]
+min = [0.0, 0.0]
+max = [0.6, 0.3]
+[solver]
+substeps = 20
+max_density_error = 0.001
+[[obstacle]]
+box = { min = [0.2, 0.1], max = [0.4, 0.18] }
+"""
+
+
+def rest() -> None:
+    from pbf_cli.backend import init_taichi
+    from pbf_cli.geometry import obstacle_solids
+    from pbf_cli.runner import Simulation
+    from pbf_cli.scene import parse_scene
+
+    init_taichi("cpu", threads=None)
+    sc = parse_scene(REST_SCENE, "<rest>")
+    sim = Simulation(sc)
+    (solid,) = obstacle_solids(sc)
+    d = sim.layout.spacing
+    closest = [np.inf]
+
+    def write(index, state, stats):
+        closest[0] = min(closest[0], float(solid.signed_distance(state["positions"]).min()))
+        if index == sc.scene.frames:
+            pos, rho = state["positions"], state["density_ratio"]
+            box = solid.signed_distance(pos)
+            wall = np.minimum(pos, np.array(sc.domain.max) - pos).min(axis=1)
+            below = pos[:, 1] < pos[:, 1].max() - 3 * d
+            for name, m in (("interior", below & (box > 2.5 * d) & (wall > 2.5 * d)),
+                            ("touching walls", below & (wall < 0.75 * d) & (box > 2.5 * d)),
+                            ("touching the box", below & (box < 0.75 * d))):
+                c = np.maximum(rho[m] - 1.0, 0.0).mean()
+                print(f"{name:17s} {m.sum():5d} particles, mean compression {c:.3%}")
+
+    sim.run(sc.scene.frames, write)
+    print(f"closest centre to the box over all frames: {closest[0] / d:.3f} spacings")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--triangles", type=int, default=100_000)
     ap.add_argument("--substeps", type=int, default=40)
     ap.add_argument("--skip-preprocessing", action="store_true")
+    ap.add_argument("--rest", action="store_true", help="only the resting-tank figures")
     args = ap.parse_args()
+    if args.rest:
+        return rest()
     if not args.skip_preprocessing:
         preprocessing(args.triangles)
     substep_cost(args.substeps)
