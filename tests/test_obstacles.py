@@ -256,6 +256,43 @@ def test_validate_lists_obstacles_and_removed_points(tmp_path):
     assert removed.split()[1] == str(layout.removed)
 
 
+def test_2d_polygon_obstacle_and_circle_of_fluid(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text(textwrap.dedent("""
+        [scene]
+        dimension = 2
+        [domain]
+        min = [0.0, 0.0]
+        max = [1.0, 1.0]
+        [fluid]
+        spacing = 0.02
+        [[fluid.block]]
+        circle = { centre = [0.0, 0.0], radius = 0.2 }
+        translate = [0.5, 0.5]
+        [[obstacle]]
+        polygon = [[0.0, 0.0], [0.2, 0.0], [0.0, 0.2]]
+        rotate = 180.0
+        translate = [0.605, 0.605]
+    """))
+    sc = load_scene(scene)
+    (solid,) = obstacle_solids(sc)
+    assert solid.lo == pytest.approx([0.405] * 2) and solid.hi == pytest.approx([0.605] * 2)
+    from pbf_cli.layout import plan_layout, seed_positions
+
+    layout = plan_layout(sc)
+    pos, _ = seed_positions(sc, layout)
+    in_circle = np.hypot(pos[:, 0] - 0.5, pos[:, 1] - 0.5) < 0.2
+    assert in_circle.all() and (solid.signed_distance(pos) > 0).all()
+    # rotated by 180 degrees the triangle is the corner of the square 0.405..0.605 beyond its
+    # diagonal x + y = 1.01 (no lattice point lies on an edge)
+    lattice = 0.01 + 0.02 * np.arange(50)
+    grid = np.stack(np.meshgrid(lattice, lattice, indexing="ij"), -1).reshape(-1, 2)
+    circle = np.hypot(grid[:, 0] - 0.5, grid[:, 1] - 0.5) < 0.2
+    cut = (grid < 0.605).all(axis=1) & (grid.sum(axis=1) > 1.01)
+    assert layout.removed == int((circle & cut).sum()) > 0
+    assert len(pos) == int(circle.sum()) - layout.removed
+
+
 # --------------------------------------------------------------------------- physics
 def _no_particle_inside(sc, out: Path, tolerance: float) -> float:
     """The smallest signed distance of a particle centre to an obstacle, over every frame."""
@@ -357,6 +394,11 @@ def test_obstacle_frames_identical_across_threads_and_resume(tmp_path):
     assert run(main, ["run", str(scene), "--out", str(b), "--resume", *two]).exit_code == 0
     result = run(main, ["verify", str(b), "--against", str(a)])
     assert result.exit_code == 0 and "all 5 frames identical" in result.output, result.output
+    result = run(main, ["probe", str(a), "--at", "0.5", "--at", "0.95"])  # pool: 0.3..0.7 m
+    assert result.exit_code == 0, result.output
+    rows = (a / "probe.csv").read_text().splitlines()
+    assert rows[0] == "time_s,depth_m_at_0.5,depth_m_at_0.95" and (a / "probe.png").stat().st_size
+    assert [float(x) for x in rows[1].split(",")] == pytest.approx([0.0, 0.2, 0.0], abs=1e-4)
     manifest = json.loads((a / "manifest.json").read_text())
     (listed,) = manifest["obstacles"]
     assert listed["file"] == "obstacles/obstacle0.ply" and listed["moving"]

@@ -11,7 +11,9 @@ Choices that differ from the paper, and why:
   eigenvalue of D^-1 J J^T at rest ~2.1 in 2D, ~2.8 in 3D), and a relative epsilon is scale-free.
 - Walls contribute the density of the mirrored lattice beyond them (model.wall_tables), and
   a particle's centre is kept half a spacing off each wall (where that lattice puts it), so
-  the bottom row neither stacks on the floor nor is over-compressed.
+  the bottom row neither stacks on the floor nor is over-compressed. The walls, the pusher
+  and obstacles are the boundary (boundary.py): the passes call its terms(), project() and
+  friction(), and every pass's neighbour loop is the one pair_sum().
 - The default kernel is the cubic spline for both W and grad W (`solver.kernel = "cubic"`);
   the paper's poly6/spiky mix is `"poly6_spiky"`. With the mix, grad C is not the gradient of
   C, and a resting tank keeps boiling (README, "Kernel choice").
