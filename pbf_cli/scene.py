@@ -432,8 +432,10 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     domain = _box(t, dim)
     t.done()
 
+    from .scene_shapes import parse_obstacles
+
     fluid = _fluid(root, src, dim, domain)
-    obstacles = _obstacles(root, src, dim, domain)
+    obstacles = parse_obstacles(root, src, dim, domain)
     solver = _solver(root, src, dim)
     pusher = _pusher(root, dim, domain, fluid)
 
@@ -473,15 +475,13 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
     blocks = []
     for i, raw in enumerate(raw_blocks):
         bt = _Table(src, f"fluid.block[{i}]", raw)
-        if isinstance(raw, dict) and any(k in raw for k in _SHAPES[dim]):
-            shape = _shape(bt, src, dim, _SHAPES[dim])
-            lo, hi, _ = _solid_bounds(shape, dim, src, bt.path, fluid=True)
-            b = Block(lo, hi, bt.vector("velocity", dim, default=(0.0,) * dim), shape)
+        from .scene_shapes import BLOCK_SHAPES, parse_shaped_block
+
+        if isinstance(raw, dict) and any(k in raw for k in BLOCK_SHAPES[dim]):
+            b = parse_shaped_block(bt, src, dim, domain)
         else:
             b = _box(bt, dim, block=True)
         bt.done()
-        if b.shape is not None:
-            _inside_domain(bt, b.shape.kind, b.min, b.max, domain, f"the fluid {b.shape.kind}")
         for a in range(dim):
             if b.shape is None and (b.min[a] < domain.min[a] or b.max[a] > domain.max[a]):
                 raise bt.error("min" if b.min[a] < domain.min[a] else "max",
@@ -590,151 +590,3 @@ def _pusher(root: _Table, dim: int, domain: Box, fluid: Fluid) -> Pusher | None:
             raise t.error(key, f"pusher would cross or crush against the opposite wall: wall "
                                f"{wall} at {c} m, opposite wall at {opposite} m")
     return Pusher(wall, keyframes, repeat, oscillate)
-
-
-# --------------------------------------------------------------------------- shapes
-
-_SHAPES = {2: ("circle", "polygon"), 3: ("sphere", "mesh")}  # besides a box
-_OBSTACLE_SHAPES = {2: ("box", "circle", "polygon"), 3: ("box", "sphere", "mesh")}
-
-
-def _shape(t: _Table, src: str, dim: int, kinds: tuple[str, ...], translate: bool = True) -> Shape:
-    present = [k for k in kinds if t.has(k)]
-    if len(present) != 1:
-        raise t.error(present[1] if present else kinds[0],
-                      f"expected exactly one shape: one of {', '.join(kinds)}"
-                      + (f", got {' and '.join(present)}" if present else ""))
-    kind = present[0]
-    kw: dict[str, Any] = {"kind": kind}
-    if kind == "box":
-        b = t.table("box")
-        box = _box(b, dim)
-        b.done()
-        kw.update(box_min=box.min, box_max=box.max)
-    elif kind in ("sphere", "circle"):
-        b = t.table(kind)
-        kw.update(centre=b.vector("centre", dim),
-                  radius=b.float("radius", lo=0.0, lo_open=True))
-        b.done()
-    elif kind == "polygon":
-        raw = t.raw("polygon")
-        if not isinstance(raw, list) or len(raw) < 3:
-            raise t.error("polygon", "expected a list of at least 3 [x, y] points")
-        pts = []
-        for i, p in enumerate(raw):
-            if not isinstance(p, list) or len(p) != 2:
-                raise t.error(f"polygon[{i}]", "expected a point [x, y]")
-            pts.append((_number(t, f"polygon[{i}][0]", p[0]), _number(t, f"polygon[{i}][1]", p[1])))
-        area = sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(pts, pts[1:] + pts[:1]))
-        if not abs(area) > 0.0:
-            raise t.error("polygon", "the polygon has zero area")
-        kw["polygon"] = tuple(pts)
-    else:
-        name = t.str("mesh")
-        path = Path(src).parent / name
-        kw.update(mesh=name, mesh_path=str(path))
-        try:
-            h = hashlib.sha256()
-            with open(path, "rb") as f:
-                for chunk in iter(lambda: f.read(1 << 20), b""):
-                    h.update(chunk)
-        except FileNotFoundError:
-            raise t.error("mesh", f"{name}: no such file (relative to the scene file)") from None
-        except IsADirectoryError:
-            raise t.error("mesh", f"{name}: is a directory, expected a mesh file") from None
-        except OSError as e:
-            raise t.error("mesh", f"{name}: cannot read the file ({e.strerror or e})") from None
-        kw["mesh_sha256"] = h.hexdigest()
-    raw = t.raw("scale", 1.0)
-    if isinstance(raw, list):
-        t.data["scale"] = raw
-        scale = t.vector("scale", dim)
-    else:
-        scale = (_number(t, "scale", raw),) * dim
-    for i, x in enumerate(scale):
-        if not x > 0.0:
-            raise t.error("scale", f"expected a scale > 0 on every axis, got {x} on axis "
-                                   f"{'xyz'[i]}")
-    kw["scale"] = scale
-    if dim == 3:
-        kw["rotate"] = t.vector("rotate", 3, default=(0.0, 0.0, 0.0))
-    else:
-        kw["rotate"] = (t.float("rotate", 0.0),)
-    kw["translate"] = t.vector("translate", dim, default=(0.0,) * dim) if translate else (0.0,) * dim
-    return Shape(**kw)
-
-
-def _solid_bounds(shape: Shape, dim: int, src: str, key: str, fluid: bool = False,
-                  translate=None):
-    """(lo, hi, solid) of a shape in world space; mesh problems are SceneErrors on the key."""
-    from .geometry import build_solid
-
-    solid = build_solid(shape, dim, src, key, translate)
-    if fluid and shape.kind == "mesh" and not solid.closed:
-        raise SceneError(src, f"{key}.mesh", f"{shape.mesh}: the mesh is not closed "
-                                             f"(watertight); a fluid shape needs an inside")
-    return tuple(float(x) for x in solid.lo), tuple(float(x) for x in solid.hi), solid
-
-
-def _inside_domain(t: _Table, key: str, lo, hi, domain: Box, what: str) -> None:
-    for a in range(len(lo)):
-        tol = 1e-9 * (domain.max[a] - domain.min[a])
-        if lo[a] < domain.min[a] - tol or hi[a] > domain.max[a] + tol:
-            raise t.error(key, f"{what} lies outside the domain on axis {'xyz'[a]} "
-                               f"({lo[a]:.6g}..{hi[a]:.6g}, domain "
-                               f"{domain.min[a]:.6g}..{domain.max[a]:.6g})")
-
-
-def _obstacles(root: _Table, src: str, dim: int, domain: Box) -> tuple[Obstacle, ...]:
-    raw_list = root.raw("obstacle")
-    if raw_list is None:
-        return ()
-    if not isinstance(raw_list, list) or not raw_list:
-        raise SceneError(src, "obstacle", "expected one or more [[obstacle]] tables")
-    out: list[Obstacle] = []
-    for i, raw in enumerate(raw_list):
-        t = _Table(src, f"obstacle[{i}]", raw)
-        name = t.str("name", f"obstacle{i}")
-        if not name or not all(c.isalnum() or c in "-_" for c in name):
-            raise t.error("name", f"expected letters, digits, - and _ only, got {name!r}")
-        if any(o.name == name for o in out):
-            raise t.error("name", f"two obstacles are called {name!r}")
-        has_keys = t.has("keyframes")
-        if has_keys and t.has("translate"):
-            raise t.error("translate", "give translate or keyframes (the translation over "
-                                       "time), not both")
-        shape = _shape(t, src, dim, _OBSTACLE_SHAPES[dim], translate=not has_keys)
-        keyframes: tuple = ()
-        if has_keys:
-            raw_k = t.raw("keyframes")
-            if not isinstance(raw_k, list) or not raw_k:
-                raise t.error("keyframes", "expected a list of [time s, [translation m]] pairs")
-            pts = []
-            for k, p in enumerate(raw_k):
-                if not isinstance(p, list) or len(p) != 2 or not isinstance(p[1], list) \
-                        or len(p[1]) != dim:
-                    raise t.error(f"keyframes[{k}]", f"expected [time s, [{dim} numbers]]")
-                time_k = _number(t, f"keyframes[{k}][0]", p[0])
-                vec = tuple(_number(t, f"keyframes[{k}][1][{a}]", x) for a, x in enumerate(p[1]))
-                if k == 0 and time_k < 0:
-                    raise t.error("keyframes[0]", f"expected a time >= 0, got {time_k}")
-                if k > 0 and not time_k > pts[-1][0]:
-                    raise t.error(f"keyframes[{k}]", f"expected keyframe times to increase, "
-                                                     f"got {time_k} after {pts[-1][0]}")
-                pts.append((time_k, vec))
-            keyframes = tuple(pts)
-            shape = dataclasses.replace(shape, translate=keyframes[0][1])
-        repeat = t.bool("repeat", False)
-        t.done()
-        lo, hi, _ = _solid_bounds(shape, dim, src, t.path)
-        for _, vec in keyframes or ((0.0, shape.translate),):
-            shift = [v - s for v, s in zip(vec, shape.translate)]
-            _inside_domain(t, "keyframes" if keyframes else _shape_key(shape),
-                           [a + s for a, s in zip(lo, shift)], [b + s for b, s in zip(hi, shift)],
-                           domain, "the obstacle")
-        out.append(Obstacle(name, shape, keyframes, repeat))
-    return tuple(out)
-
-
-def _shape_key(shape: Shape) -> str:
-    return shape.kind

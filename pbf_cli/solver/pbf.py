@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .boundary import WALL_CONTACT, Boundary  # noqa: F401 - WALL_CONTACT re-exported
+from .boundary import Boundary
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
 from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
