@@ -14,7 +14,7 @@ from typing import Any
 from .scene import (Block, Box, Obstacle, SceneError, Shape, _box, _number, _Table)
 
 
-BLOCK_SHAPES = {2: ("circle", "polygon"), 3: ("sphere", "mesh")}  # besides a box
+BLOCK_SHAPES = {2: ("box", "circle", "polygon"), 3: ("box", "sphere", "mesh")}  # or min/max
 _OBSTACLE_SHAPES = {2: ("box", "circle", "polygon"), 3: ("box", "sphere", "mesh")}
 
 
@@ -90,9 +90,11 @@ def _solid_bounds(shape: Shape, dim: int, src: str, key: str, fluid: bool = Fals
     from .geometry import build_solid
 
     solid = build_solid(shape, dim, src, key, translate)
-    if fluid and shape.kind == "mesh" and not solid.closed:
+    if shape.kind == "mesh" and not solid.closed:  # open shells are not supported (yet)
+        why = "a fluid shape needs an inside" if fluid else \
+            "an obstacle needs an inside (open shells are not supported)"
         raise SceneError(src, f"{key}.mesh", f"{shape.mesh}: the mesh is not closed "
-                                             f"(watertight); a fluid shape needs an inside")
+                                             f"(watertight); {why}")
     return tuple(float(x) for x in solid.lo), tuple(float(x) for x in solid.hi), solid
 
 

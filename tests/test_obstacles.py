@@ -65,6 +65,10 @@ def test_obstacle_keys_parse_with_units_and_transforms():
         [[fluid.block]]
         sphere = { centre = [0.0, 0.0, 0.0], radius = 0.1 }
         translate = [0.5, 0.5, 0.5]
+        [[fluid.block]]
+        box = { min = [0.0, 0.0, 0.0], max = [0.2, 0.1, 0.1] }
+        rotate = [0.0, 90.0, 0.0]
+        translate = [0.2, 0.2, 0.2]
         [[obstacle]]
         name = "stone"
         box = { min = [-0.1, -0.1, -0.1], max = [0.1, 0.1, 0.1] }
@@ -80,9 +84,11 @@ def test_obstacle_keys_parse_with_units_and_transforms():
     solid = build_solid(o.shape, 3, "s.toml", "obstacle[0]")
     # scale 2 along x, then 90 degrees about z: the long side lies along y
     assert solid.hi - solid.lo == pytest.approx([0.2, 0.4, 0.2])
-    (block,) = sc.fluid.blocks
+    block, turned = sc.fluid.blocks
     assert block.shape.kind == "sphere"
     assert block.min == pytest.approx((0.4, 0.4, 0.4)) and block.max == pytest.approx((0.6,) * 3)
+    assert turned.shape.kind == "box"  # 90 degrees about y: its x extent now lies along z
+    assert turned.min == pytest.approx((0.2, 0.2, 0.0)) and turned.max == pytest.approx((0.3, 0.3, 0.2))
 
 
 def _box_mesh(path: Path, drop_face: bool = False) -> Path:
@@ -129,6 +135,8 @@ def _bad_cases():
         ("open fluid mesh", {"open.stl": "open"}, 'mesh = "open.stl"\ntranslate = [0.5, 0.5, 0.5]',
          'sphere = { centre = [0.8, 0.8, 0.8], radius = 0.05 }', "fluid.block[0].mesh",
          "not closed"),
+        ("open obstacle mesh", {"open.stl": "open"}, BLOCK, 'mesh = "open.stl"\n'
+         'translate = [0.5, 0.5, 0.5]', "obstacle[0].mesh", "open shells are not supported"),
         ("obstacle outside", {"m.stl": "box"}, BLOCK, 'mesh = "m.stl"\ntranslate = [0.95, 0.5, 0.5]',
          "obstacle[0].mesh", "outside the domain"),
         ("sphere outside", {}, BLOCK, 'sphere = { centre = [0.5, 0.5, 1.2], radius = 0.1 }',
