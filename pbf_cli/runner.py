@@ -75,6 +75,8 @@ class Simulation:
         self.frame = 0
         self.time = 0.0
         self._move_walls(0.0)
+        if scene.obstacles:
+            self.solver.project_state()
         self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()
 

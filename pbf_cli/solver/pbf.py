@@ -240,6 +240,14 @@ class PBFSolver:
             x = self.positions[i] + dt * self.velocities[i]
             self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0, True)
 
+    @ti.kernel
+    def project_state(self):
+        """The positions put where the boundary admits them (lattice points seeded within half
+        a spacing of an obstacle move out to it) before the first frame is written."""
+        for i in range(self.n):
+            self.positions[i] = self.boundary.project(self.positions[i], self.positions[i],
+                                                      self.ids[i], 0, 0, False)
+
     def reorder_particles(self, order) -> None:
         self.reorder_by_cell(order)
 
