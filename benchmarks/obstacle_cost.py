@@ -12,7 +12,8 @@
 3. (--rest) A 2D tank 0.6 m wide, 0.3 m of water at spacing 0.01 m, a 0.2 x 0.08 m box
    submerged in it, settled for 1 s (20 substeps per 30 fps frame, error target 0.001): mean
    compression of the interior, of the layer touching the walls and of the layer touching the
-   box, and the closest any particle centre came to the box.
+   box, and the closest any particle centre came to the box. (--rest-3d) The same for a 3D
+   tank 0.4 m wide, 0.3 m of water at spacing 0.02 m, a sphere of radius 0.08 m submerged.
 """
 
 from __future__ import annotations
@@ -120,14 +121,35 @@ box = { min = [0.2, 0.1], max = [0.4, 0.18] }
 """
 
 
-def rest() -> None:
+REST_SCENE_3D = """
+[scene]
+dimension = 3
+frames = 30
+fps = 30
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.4, 0.5, 0.4]
+[fluid]
+spacing = 0.02
+[[fluid.block]]
+min = [0.0, 0.0, 0.0]
+max = [0.4, 0.3, 0.4]
+[solver]
+substeps = 20
+max_density_error = 0.001
+[[obstacle]]
+sphere = { centre = [0.2, 0.14, 0.2], radius = 0.08 }
+"""
+
+
+def rest(text: str = REST_SCENE) -> None:
     from pbf_cli.backend import init_taichi
     from pbf_cli.geometry import obstacle_solids
     from pbf_cli.runner import Simulation
     from pbf_cli.scene import parse_scene
 
     init_taichi("cpu", threads=None)
-    sc = parse_scene(REST_SCENE, "<rest>")
+    sc = parse_scene(text, "<rest>")
     sim = Simulation(sc)
     (solid,) = obstacle_solids(sc)
     d = sim.layout.spacing
@@ -142,12 +164,13 @@ def rest() -> None:
             below = pos[:, 1] < pos[:, 1].max() - 3 * d
             for name, m in (("interior", below & (box > 2.5 * d) & (wall > 2.5 * d)),
                             ("touching walls", below & (wall < 0.75 * d) & (box > 2.5 * d)),
-                            ("touching the box", below & (box < 0.75 * d))):
+                            ("touching the solid", below & (box < 0.75 * d))):
                 c = np.maximum(rho[m] - 1.0, 0.0).mean()
                 print(f"{name:17s} {m.sum():5d} particles, mean compression {c:.3%}")
+            print(f"max speed {np.linalg.norm(state['velocities'], axis=1).max():.3f} m/s")
 
     sim.run(sc.scene.frames, write)
-    print(f"closest centre to the box over all frames: {closest[0] / d:.3f} spacings")
+    print(f"closest centre to the solid over all frames: {closest[0] / d:.3f} spacings")
 
 
 def main() -> None:
@@ -155,10 +178,11 @@ def main() -> None:
     ap.add_argument("--triangles", type=int, default=100_000)
     ap.add_argument("--substeps", type=int, default=40)
     ap.add_argument("--skip-preprocessing", action="store_true")
-    ap.add_argument("--rest", action="store_true", help="only the resting-tank figures")
+    ap.add_argument("--rest", action="store_true", help="only the 2D resting-tank figures")
+    ap.add_argument("--rest-3d", action="store_true", help="only the 3D resting-tank figures")
     args = ap.parse_args()
-    if args.rest:
-        return rest()
+    if args.rest or args.rest_3d:
+        return rest(REST_SCENE_3D if args.rest_3d else REST_SCENE)
     if not args.skip_preprocessing:
         preprocessing(args.triangles)
     substep_cost(args.substeps)
