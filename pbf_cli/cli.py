@@ -370,6 +370,7 @@ class _progress:
 
 from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
 from .look.commands import plot, preview, surface  # noqa: E402
+from .probe import probe  # noqa: E402 - commands in their own modules
 
-for _command in (scenes, preview, plot, surface):
+for _command in (scenes, preview, plot, surface, probe):
     main.add_command(_command)

@@ -28,7 +28,8 @@ class Bounds:
     max_compression: float = MAX_MAX_COMPRESSION  # max rho/rho0 - 1
     cfl: float = MAX_CFL  # max speed x substep / spacing
     # Gain of kinetic + potential energy since the run's start, as a fraction of the energy
-    # scale M |g| H (H: the domain's extent along gravity), plus what a pusher can put in.
+    # scale M |g| H (H: the domain's extent along gravity), plus what a moving wall or obstacle
+    # can put in.
     energy_gain: float = MAX_ENERGY_GAIN
 
     def as_dict(self) -> dict[str, float]:
@@ -48,7 +49,7 @@ class Energy:
         height = float(np.abs(extent @ g) / g_norm) if g_norm > 0 else float(extent.max())
         # M |g| H, or M (1 m/s)^2 without gravity: the scale the gain is measured against.
         self.scale = self.mass * n * max(g_norm * height, 1.0)
-        # A wall moving at u can reflect fluid at 2u and lift it the whole domain.
+        # A wall or obstacle moving at u can throw fluid at 2u and lift it the whole domain.
         self.pusher_allowance = (self.mass * n * (2.0 * pusher_speed ** 2 + g_norm * height)
                                  if pusher_speed > 0 else 0.0)
 

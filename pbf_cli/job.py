@@ -78,6 +78,10 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
                                             "use a smaller spacing or larger blocks")
     need = estimate_memory(scene.dim, layout.particles, layout.spacing, scene.solver.kernel_ratio,
                            scene.domain.size, scene.solver.vorticity is not None)
+    if scene.obstacles:
+        from .geometry import obstacle_memory
+
+        need += obstacle_memory(scene, layout.spacing, scene.solver.kernel_ratio * layout.spacing)
     have = machine_memory()
     if need > 0.8 * have:
         raise SceneError(scene.source, key, f"{layout.particles} particles need about "
@@ -110,7 +114,7 @@ def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
 
 def _is_ours(name: str) -> bool:
     return (name.endswith(".ply") and name.startswith(("frame_", "surface_"))) \
-        or name in (MANIFEST, "checkpoint", "preview")
+        or name in (MANIFEST, "checkpoint", "preview", "obstacles")
 
 
 def clear_output(out: Path) -> None:
@@ -296,11 +300,14 @@ class Job:
             if plan.clear:
                 clear_output(out)
             _remove_temporaries(out)
+            obstacles = self._write_obstacles()
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
                            "particles": sim.n, "mode": scene.solver.mode(),
                            "resumed_from": plan.start.frame if plan.start else None})
             manifest = self._manifest(sim, digest)
+            if obstacles:
+                manifest.data["obstacles"] = obstacles
             self._write_manifest(manifest)
             exporter = PlyExporter(out, scene.dim, scene.output.attributes,
                                    scene.fluid.rest_density)
@@ -319,6 +326,12 @@ class Job:
                 now = time.perf_counter()
                 entry = {"frame": index, "file": name, "time": round(index * sim.frame_dt, 12),
                          "sha256": sha, "wall_seconds": round(now - frame_start[0], 6), **stats}
+                if obstacles:
+                    from .io.obstacles import frame_translations
+
+                    moved = frame_translations(scene, index * sim.frame_dt)
+                    if moved:
+                        entry["obstacle_translation"] = moved
                 if self.after_write is not None:
                     try:
                         entry.update(self.after_write(entry, manifest.data))
@@ -416,6 +429,16 @@ class Job:
             "solver_mode": scene.solver.mode(),
             "jobs": jobs,
         }, kept)
+
+    def _write_obstacles(self) -> list[dict]:
+        if not self.scene.obstacles:
+            return []
+        from .io.obstacles import write_obstacles
+
+        try:
+            return write_obstacles(self.out, self.scene)
+        except OSError as e:
+            raise WriteFailed(e.errno, f"cannot write the obstacles: {e.strerror or e}") from None
 
     def _write_manifest(self, manifest: Manifest) -> None:
         try:

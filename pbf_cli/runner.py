@@ -29,6 +29,16 @@ RAISE_ABOVE = 12.0  # mean iterations per substep (capped at half of max_iterati
 LOWER_BELOW = RAISE_ABOVE / 4
 
 
+def moving_speed(scene: Scene) -> float:
+    """The fastest any boundary moves [m/s]: the pusher's wall or a keyframed obstacle."""
+    speeds = [pusher_speed(scene.pusher)] if scene.pusher is not None else []
+    for o in scene.obstacles:
+        keys = o.keyframes
+        speeds += [math.dist(xa, xb) / (tb - ta) for (ta, xa), (tb, xb) in zip(keys, keys[1:])
+                   if tb > ta]
+    return max(speeds, default=0.0)
+
+
 class SimulationError(RuntimeError):
     """The run blew up (non-finite or escaped particles); frames already written stay valid."""
 
@@ -90,9 +100,14 @@ class Simulation:
                                         s.kernel)
         positions, velocities = seed_positions(scene, self.layout)
         self.n = len(positions)
+        obstacles = []
+        if scene.obstacles:
+            from .geometry import obstacle_fields
+
+            obstacles = obstacle_fields(scene, self.layout.spacing, self.model.h)
         self.solver = PBFSolver(self.model, self.n, s.gravity, scene.domain.min, scene.domain.max,
                                 terms_for(scene), seed=scene.scene.seed,
-                                boundary_jitter=s.boundary_jitter)
+                                boundary_jitter=s.boundary_jitter, obstacles=obstacles)
         self.solver.set_state(positions, velocities)
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
@@ -100,20 +115,29 @@ class Simulation:
         self.substep_floor = s.substeps  # error-target mode: fewest substeps the next frame takes
         self.bounds = Bounds() if s.guard else None
         self.energy = Energy(self.model.rest_volume * scene.fluid.rest_density, s.gravity,
-                             scene.domain.min, scene.domain.max, self.n,
-                             pusher_speed(scene.pusher) if scene.pusher is not None else 0.0)
-        self.start_energy = self.energy({"positions": positions, "velocities": velocities})
+                             scene.domain.min, scene.domain.max, self.n, moving_speed(scene))
         self._move_walls(0.0)
+        if scene.obstacles:
+            self.solver.project_state()
+        self.start_energy = self.energy(self.solver.state())
         self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()
 
     # ------------------------------------------------------------------ stepping
-    def _move_walls(self, t: float) -> None:
+    def _move_walls(self, t: float, t_from: float | None = None) -> None:
+        """The pusher's wall at t; the obstacles where they are at t_from (the substep's
+        start) and at t."""
         lo, hi = list(self.scene.domain.min), list(self.scene.domain.max)
         p = self.scene.pusher
         if p is not None:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
         self.solver.set_walls(lo, hi)
+        if self.scene.obstacles:
+            from .geometry import obstacle_shifts
+
+            self.solver.boundary.set_obstacle_shifts(
+                obstacle_shifts(self.scene, t if t_from is None else t_from),
+                obstacle_shifts(self.scene, t))
 
     def advance_frame(self) -> FrameStep:
         """Simulate one frame. In error-target mode a frame that misses its target is simulated
@@ -168,8 +192,8 @@ class Simulation:
                              s.max_substeps - taken)
             n_left = max(n_left, 1)
             dt = left / n_left
-            elapsed = self.frame_dt if n_left == 1 else elapsed + dt
-            self._move_walls(t0 + elapsed)
+            begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
+            self._move_walls(t0 + elapsed, t0 + begun)
             used, error, ok = self.solver.step(dt, iterations, s.max_density_error,
                                                s.min_iterations)
             total, taken, met = total + used, taken + 1, met and ok

@@ -53,8 +53,59 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Shape:
+    """A solid or a fluid shape: exactly one of box, sphere (3D) / circle (2D), polygon (2D),
+    mesh (3D, a closed triangle mesh file), then scale, rotate, translate in that order."""
+
+    kind: str  # "box", "sphere", "circle", "polygon" or "mesh"
+    box_min: tuple[float, ...] = ()  # box [m]
+    box_max: tuple[float, ...] = ()
+    centre: tuple[float, ...] = ()  # sphere / circle [m]
+    radius: float = 0.0  # sphere / circle [m]
+    polygon: tuple[tuple[float, float], ...] = ()  # vertices [m], either winding
+    mesh: str = ""  # the mesh file as written, relative to the scene file
+    mesh_sha256: str = ""  # of the file's bytes: a changed mesh changes the scene's identity
+    mesh_path: str = ""  # resolved path (not part of the scene's identity)
+    scale: tuple[float, ...] = ()  # per axis, > 0
+    rotate: tuple[float, ...] = ()  # degrees about x, y, z in that order (2D: about z)
+    translate: tuple[float, ...] = ()  # [m]; an obstacle with keyframes moves from keyframe 0
+
+
+@dataclass(frozen=True)
 class Block(Box):
     velocity: tuple[float, ...] = ()  # initial velocity [m/s]; empty = at rest
+    shape: Shape | None = None  # None: the box min..max; else min/max are the shape's bounds
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A solid the fluid cannot enter; it may translate along keyframes (linear between)."""
+
+    name: str
+    shape: Shape
+    keyframes: tuple[tuple[float, tuple[float, ...]], ...] = ()  # ((t s, translation m), ...)
+    repeat: bool = False  # loop the keyframe schedule
+
+    @property
+    def moving(self) -> bool:
+        return len({k[1] for k in self.keyframes}) > 1
+
+    def translation(self, t: float) -> tuple[float, ...]:
+        """The translation [m] at time t [s] (the shape's own translate when not keyframed)."""
+        keys = self.keyframes
+        if not keys:
+            return self.shape.translate
+        t0, t_end = keys[0][0], keys[-1][0]
+        if self.repeat and t_end > t0 and t > t_end:
+            t = t0 + math.fmod(t - t0, t_end - t0)
+        if t <= t0:
+            return keys[0][1]
+        if t >= t_end:
+            return keys[-1][1]
+        i = next(k for k in range(1, len(keys)) if keys[k][0] >= t)
+        (ta, xa), (tb, xb) = keys[i - 1], keys[i]
+        f = (t - ta) / (tb - ta)
+        return tuple(a + (b - a) * f for a, b in zip(xa, xb))
 
 
 @dataclass(frozen=True)
@@ -191,6 +242,7 @@ class Scene:
     solver: Solver
     pusher: Pusher | None
     output: Output
+    obstacles: tuple[Obstacle, ...] = ()
     source: str = dataclasses.field(default="<scene>", compare=False)
 
     @property
@@ -205,6 +257,15 @@ class Scene:
             del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
         if d["output"]["surface"] is None:
             del d["output"]["surface"]
+        for block in d["fluid"]["blocks"]:  # likewise a plain box block, and no obstacle
+            if block["shape"] is None:
+                del block["shape"]
+            else:
+                del block["shape"]["mesh_path"]
+        if not d["obstacles"]:
+            del d["obstacles"]
+        for o in d.get("obstacles", ()):
+            del o["shape"]["mesh_path"]  # the mesh's SHA-256 is its identity, not where it is
         return d
 
     def physics_hash(self) -> str:
@@ -381,7 +442,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
         raise SceneError(src, "", f"TOML syntax error: {e}") from None
     root = _Table(src, "", data)
     # A misspelt table is reported as such, not as the missing table it was meant to be.
-    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output"]
+    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle"]
     for name in data:
         if name not in root.known:
             raise root.error(name, "unknown key (check the spelling); known tables: "
@@ -406,7 +467,10 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     domain = _box(t, dim)
     t.done()
 
+    from .scene_shapes import parse_obstacles
+
     fluid = _fluid(root, src, dim, domain)
+    obstacles = parse_obstacles(root, src, dim, domain)
     solver = _solver(root, src, dim)
     pusher = _pusher(root, dim, domain, fluid)
 
@@ -424,7 +488,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
                     surface=_surface(t, dim))
     t.done()
     root.done()
-    return Scene(info, domain, fluid, solver, pusher, output, source=src)
+    return Scene(info, domain, fluid, solver, pusher, output, obstacles, source=src)
 
 
 def _surface(t: _Table, dim: int) -> Surface | None:
@@ -460,10 +524,15 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
     blocks = []
     for i, raw in enumerate(raw_blocks):
         bt = _Table(src, f"fluid.block[{i}]", raw)
-        b = _box(bt, dim, block=True)
+        from .scene_shapes import BLOCK_SHAPES, parse_shaped_block
+
+        if isinstance(raw, dict) and any(k in raw for k in BLOCK_SHAPES[dim]):
+            b = parse_shaped_block(bt, src, dim, domain)
+        else:
+            b = _box(bt, dim, block=True)
         bt.done()
         for a in range(dim):
-            if b.min[a] < domain.min[a] or b.max[a] > domain.max[a]:
+            if b.shape is None and (b.min[a] < domain.min[a] or b.max[a] > domain.max[a]):
                 raise bt.error("min" if b.min[a] < domain.min[a] else "max",
                                f"block lies outside the domain on axis {'xyz'[a]} "
                                f"(block {b.min[a]}..{b.max[a]}, domain "

@@ -52,6 +52,11 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         f"guard:       {'on (pbf_cli/guard.py bounds)' if s.guard else 'off (solver.guard = false)'}",
         f"memory:      about {memory / 2**20:.0f} MiB",
     ]
+    if scene.obstacles:
+        from .geometry import describe_obstacles
+
+        lines += describe_obstacles(scene, layout.spacing, model.h)
+        lines.append(f"removed:     {layout.removed} lattice points inside obstacles (not seeded)")
     warnings, _ = preflight(scene, layout)
     return lines, warnings
 

@@ -1,0 +1,306 @@
+"""Every solid the fluid touches, behind the three calls the solver's passes make.
+
+- `terms(x)`: the density a particle gets from the solid beyond the boundary, and the gradient
+  of its constraint with respect to its own position (the mirrored-lattice wall model);
+- `project(x_from, x_to, pid, tick, iteration)`: a moved position put back into the fluid's
+  space, at least half a spacing off every solid;
+- `friction(x, v, dt)`: the wall shear on the layer touching a wall (when switched on).
+
+The tank walls are an axis-aligned box whose faces the pusher moves (`set_walls`). Walls: each
+wall contributes the density of the mirrored lattice beyond it, a table of lattice sums over the
+lateral lattice as a function of the distance to the wall (model.wall_tables), with edges and
+corners by inclusion-exclusion; a particle's centre is kept half a spacing off each wall, where
+that lattice puts it.
+
+Obstacles are signed distance fields on grids (geometry.sdf_grid, in world axes at t = 0; a
+moving obstacle only translates, so its field is looked up at x - shift(t)). Locally an
+obstacle's surface is treated as a wall: the same table gives its density and gradient at the
+distance d = sdf(x) along n = grad sdf, so fluid resting on an obstacle sits at rest density as
+on the tank floor; and positions are kept d >= half a spacing by a continuous test: the move
+from where the particle was (in the obstacle's frame at that time) to where it goes is sphere-
+traced through the field, and at the first contact only the motion into the surface is removed
+(the tangential part stays), so neither a thin obstacle nor a fast one is tunnelled through.
+With no obstacle all of this compiles out (ti.static). Knows nothing of files: it receives
+numbers and arrays.
+"""
+
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from .kernels import hash_u32, hash_unit
+from .model import WALL_TABLE_SIZE, Model
+
+WALL_CONTACT = 0.5  # a particle's centre stays this many spacings off a solid
+MARCH_STEPS = 16  # sphere-tracing steps per obstacle and move (then it stops where it got)
+
+
+@ti.data_oriented
+class Boundary:
+    def __init__(self, model: Model, domain_min, domain_max, seed: int = 0,
+                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=()):
+        """obstacles: (origin, cell, shape, values) per obstacle, values (points, dim + 1):
+        signed distance and unit outward gradient on the grid (C order)."""
+        dim = model.dim
+        self.dim = dim
+        self.h, self.spacing = float(model.h), float(model.spacing)
+        self.rest_volume = float(model.rest_volume)
+        self.seed = int(seed) & 0xFFFFFFFF
+        self.jitter = float(boundary_jitter) * self.spacing
+        # A particle's centre stays half a spacing off a wall: where the mirrored lattice puts it.
+        self.contact = WALL_CONTACT * self.spacing
+        self.wall_layers = max(int(math.ceil(model.h / model.spacing - 0.5)), 1)
+        self.use_friction = wall_friction is not None
+        self.friction_cf = float(wall_friction or 0.0)
+        vec = ti.types.vector(dim, ti.f32)
+        self.box_lo = ti.field(vec, ())
+        self.box_hi = ti.field(vec, ())
+        self.wall_table = ti.field(ti.f32, (2 * dim, WALL_TABLE_SIZE))
+        self.wall_table.from_numpy(np.concatenate([model.wall_density, model.wall_gradient])
+                                   .astype(np.float32))
+        self._walls = None
+        self.set_walls(domain_min, domain_max)
+        self.n_obstacles = len(obstacles)
+        self.grids = []  # per obstacle: (origin, 1 / cell, shape, strides, offset, far), static
+        offset, values = 0, []
+        for origin, cell, shape, v in obstacles:
+            strides = tuple(int(np.prod(shape[a + 1:])) for a in range(dim))
+            far = float(np.abs(v[:, 0]).max())
+            self.grids.append((tuple(float(x) for x in origin), 1.0 / float(cell),
+                               tuple(int(x) for x in shape), strides, offset, far))
+            offset += len(v)
+            values.append(v)
+        if self.n_obstacles:
+            self.sdf = ti.Vector.field(dim + 1, ti.f32, offset)
+            self.sdf.from_numpy(np.ascontiguousarray(np.concatenate(values), dtype=np.float32))
+            self.shift = ti.Vector.field(dim, ti.f32, self.n_obstacles)  # now (end of substep)
+            self.shift_from = ti.Vector.field(dim, ti.f32, self.n_obstacles)  # substep start
+            self._shifts = None
+            self.set_obstacle_shifts(np.zeros((self.n_obstacles, dim)),
+                                     np.zeros((self.n_obstacles, dim)))
+
+    def set_obstacle_shifts(self, start, end) -> None:
+        """Translations (from t = 0) of the obstacles at the substep's start and end."""
+        key = (np.asarray(start, dtype=np.float32).tobytes(),
+               np.asarray(end, dtype=np.float32).tobytes())
+        if self.n_obstacles and key != self._shifts:
+            self.shift_from.from_numpy(np.asarray(start, dtype=np.float32))
+            self.shift.from_numpy(np.asarray(end, dtype=np.float32))
+            self._shifts = key
+
+    def set_walls(self, lo, hi) -> None:
+        walls = (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+        if walls != self._walls:  # a field write from Python costs a launch: only on a change
+            self.box_lo[None], self.box_hi[None] = walls
+            self._walls = walls
+
+    # ------------------------------------------------------------------ the interface
+    @ti.func
+    def terms(self, x):
+        """(density ratio, grad_{x} C) the solids add at x."""
+        density, grad = self.wall_terms(x)
+        if ti.static(self.n_obstacles > 0):
+            d_o, g_o = self.obstacle_terms(x)
+            density += d_o
+            grad += g_o
+        return density, grad
+
+    @ti.func
+    def project(self, x_from, x_to, pid, tick, iteration, start: ti.template()):
+        """x_to put back at least half a spacing off every solid. x_from is where the particle
+        was: at the substep's start when `start` (the obstacles were where they were then),
+        else at the current time."""
+        x = self.project_into_box(x_to, pid, tick, iteration)
+        if ti.static(self.n_obstacles > 0):
+            for o in ti.static(range(self.n_obstacles)):
+                was = self.shift_from[o] if ti.static(start) else self.shift[o]
+                x = self.collide(o, x_from - was, x - self.shift[o], pid, tick,
+                                 iteration) + self.shift[o]
+            x = self.project_into_box(x, pid, tick, iteration)  # never through a wall
+        return x
+
+    @ti.func
+    def friction(self, x, v, dt):
+        if ti.static(self.use_friction):
+            v = self.wall_friction(x, v, dt)
+        return v
+
+    # ------------------------------------------------------------------ the tank walls
+    @ti.func
+    def wall_lookup(self, row, rho):
+        """Linear interpolation in a wall table (row c: density, dim + c: gradient)."""
+        u = ti.min(rho / self.h, 1.0) * (WALL_TABLE_SIZE - 1)
+        k = ti.min(ti.cast(u, ti.i32), WALL_TABLE_SIZE - 2)
+        f = u - k
+        return self.wall_table[row, k] * (1.0 - f) + self.wall_table[row, k + 1] * f
+
+    @ti.func
+    def wall_terms(self, x):
+        """Density and grad C of the mirrored lattice beyond the walls (inclusion-exclusion over
+        the walls within reach, so an edge or corner region is counted once)."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        dist = ti.Vector.zero(ti.f32, self.dim)
+        side = ti.Vector.zero(ti.f32, self.dim)
+        near = 0
+        for a in ti.static(range(self.dim)):
+            s_lo, s_hi = x[a] - lo[a], hi[a] - x[a]
+            dist[a] = ti.max(s_lo, 0.0)
+            side[a] = 1.0
+            if s_hi < s_lo:
+                dist[a] = ti.max(s_hi, 0.0)
+                side[a] = -1.0
+            if dist[a] + 0.5 * self.spacing < self.h:
+                near |= 1 << a
+        density = 0.0
+        grad = ti.Vector.zero(ti.f32, self.dim)
+        if near != 0:
+            layers = ti.static(self.wall_layers)
+            for mask in range(1, 1 << self.dim):
+                if mask & near == mask:
+                    bits, sign = 0, -1.0
+                    for a in ti.static(range(self.dim)):
+                        if (mask >> a) & 1:
+                            bits, sign = bits + 1, -sign
+                    for combo in range(layers**self.dim):
+                        offset = ti.Vector.zero(ti.f32, self.dim)
+                        rho_sq, valid, rest = 0.0, True, combo
+                        for a in ti.static(range(self.dim)):
+                            layer = rest % layers
+                            rest //= layers
+                            if (mask >> a) & 1:
+                                r_a = dist[a] + (0.5 + layer) * self.spacing
+                                offset[a] = side[a] * r_a
+                                rho_sq += r_a * r_a
+                            elif layer != 0:
+                                valid = False
+                        if valid and rho_sq < self.h * self.h:
+                            rho = ti.sqrt(rho_sq)
+                            c = self.dim - bits
+                            density += sign * self.wall_lookup(c, rho)
+                            grad -= sign * self.wall_lookup(self.dim + c, rho) * offset / rho
+        return self.rest_volume * density, self.rest_volume * grad
+
+    @ti.func
+    def wall_jitter(self, pid, tick, iteration, axis: ti.template()):
+        """Inward jitter from a hash of (seed, iteration, particle, substep, axis): no RNG state,
+        and no wrap before 2^32 substeps."""
+        jitter = 0.0
+        if ti.static(self.jitter > 0.0):
+            seed = hash_u32(ti.u32(self.seed) ^ hash_u32(ti.u32(iteration)))
+            jitter = self.jitter * hash_unit(seed, ti.u32(pid), ti.u32(tick), ti.u32(axis))
+        return jitter
+
+    @ti.func
+    def project_into_box(self, x, pid, tick, iteration):
+        """Projects a position back inside the walls, jittered inward by a counter-based hash."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        for a in ti.static(range(self.dim)):
+            if x[a] < lo[a] + self.contact:
+                x[a] = lo[a] + self.contact + self.wall_jitter(pid, tick, iteration, a)
+            if x[a] > hi[a] - self.contact:
+                x[a] = hi[a] - self.contact - self.wall_jitter(pid, tick, iteration, a)
+        return x
+
+    @ti.func
+    def wall_friction(self, x, v, dt):
+        """Wall shear tau = rho c_f |v_t|^2 on the layer one spacing thick touching a wall:
+        dv_t/dt = -c_f |v_t| v_t / d, integrated implicitly (unconditionally stable). Walls move
+        only along their normals, so v_t is already relative to the wall."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        for a in ti.static(range(self.dim)):
+            if x[a] - lo[a] < self.spacing or hi[a] - x[a] < self.spacing:
+                normal = v[a]
+                v[a] = 0.0
+                v = v / (1.0 + self.friction_cf * v.norm() * dt / self.spacing)
+                v[a] = normal
+        return v
+
+    # ------------------------------------------------------------------ obstacles
+    @ti.func
+    def sample(self, o: ti.template(), p):
+        """(signed distance, grad) of obstacle o at p in its t = 0 frame, (multi)linear in the
+        grid; beyond the grid: the clamp distance (the field's reach), no gradient."""
+        origin, inv_cell, shape, strides, offset, far = ti.static(self.grids[o])
+        out = ti.Vector.zero(ti.f32, self.dim + 1)
+        out[0] = far
+        u = (p - ti.Vector(origin)) * inv_cell
+        inside = True
+        for a in ti.static(range(self.dim)):
+            if not (u[a] >= 0.0 and u[a] < shape[a] - 1):
+                inside = False
+        if inside:
+            base = ti.Vector.zero(ti.i32, self.dim)
+            f = ti.Vector.zero(ti.f32, self.dim)
+            for a in ti.static(range(self.dim)):
+                base[a] = ti.min(ti.cast(ti.floor(u[a]), ti.i32), shape[a] - 2)
+                f[a] = u[a] - base[a]
+            acc = ti.Vector.zero(ti.f32, self.dim + 1)
+            for corner in ti.static(range(2**self.dim)):
+                w = 1.0
+                idx = offset
+                for a in ti.static(range(self.dim)):
+                    bit = ti.static((corner >> a) & 1)
+                    w *= f[a] if ti.static(bit) else 1.0 - f[a]
+                    idx += (base[a] + bit) * strides[a]
+                acc += w * self.sdf[idx]
+            out = acc
+        return out
+
+    @ti.func
+    def normal_of(self, s):
+        n = ti.Vector.zero(ti.f32, self.dim)
+        for a in ti.static(range(self.dim)):
+            n[a] = s[1 + a]
+        return n / ti.max(n.norm(), 1e-12)
+
+    @ti.func
+    def obstacle_terms(self, x):
+        """Each obstacle as a wall at d = sdf along n: the mirrored lattice's density and
+        gradient (one plane of the wall table, d clamped at 0 as for the walls)."""
+        density = 0.0
+        grad = ti.Vector.zero(ti.f32, self.dim)
+        for o in ti.static(range(self.n_obstacles)):
+            s = self.sample(o, x - self.shift[o])
+            d = ti.max(s[0], 0.0)
+            if d + 0.5 * self.spacing < self.h:
+                n = self.normal_of(s)
+                for layer in ti.static(range(self.wall_layers)):
+                    rho = d + (0.5 + layer) * self.spacing
+                    if rho < self.h:
+                        density += self.wall_lookup(self.dim - 1, rho)
+                        grad -= self.wall_lookup(2 * self.dim - 1, rho) * n
+        return self.rest_volume * density, self.rest_volume * grad
+
+    @ti.func
+    def collide(self, o: ti.template(), a, b, pid, tick, iteration):
+        """The move a -> b (obstacle o's frame) stopped at the obstacle: sphere-traced to the
+        first point p at the contact distance, where the part of b - p into the surface is
+        removed; then b is kept at the contact distance along the gradient."""
+        seg = b - a
+        length = seg.norm()
+        u = seg / ti.max(length, 1e-12)
+        t, hit = 0.0, False
+        p = a
+        for _ in range(MARCH_STEPS):
+            p = a + t * u
+            gap = self.sample(o, p)[0] - self.contact
+            if gap <= 1e-4 * self.spacing:
+                hit = True
+                break
+            t += gap
+            if t >= length:
+                break
+        if t < length and not hit:  # out of steps while grazing: stop where it got
+            hit = True
+        if hit:
+            n = self.normal_of(self.sample(o, p))
+            into = (b - p).dot(n)
+            if into < 0.0:
+                b -= into * n
+        s = self.sample(o, b)
+        if s[0] < self.contact:
+            b += (self.contact - s[0] +
+                  self.wall_jitter(pid, tick, iteration, 2 * self.dim + o)) * self.normal_of(s)
+        return b
