@@ -77,7 +77,7 @@ def substep_cost(substeps: int) -> None:
     dt = 1.0 / (with_rock.scene.fps * 8)
     for sim in sims.values():  # compile, and let the front reach the rock (0.5 s)
         for _ in range(120):
-            sim.solver.step(dt, s.max_iterations, s.max_density_error, s.min_iterations)
+            sim.solver.step(dt, s.max_iterations, s.max_density_error, s.min_iterations)[0]
     times = {k: [] for k in sims}
     iters = {k: 0 for k in sims}
     import taichi as ti
@@ -87,8 +87,8 @@ def substep_cost(substeps: int) -> None:
         for name in order:
             ti.sync()
             t0 = time.perf_counter()
-            used, _ = sims[name].solver.step(dt, s.max_iterations, s.max_density_error,
-                                              s.min_iterations)
+            used = sims[name].solver.step(dt, s.max_iterations, s.max_density_error,
+                                          s.min_iterations)[0]
             ti.sync()
             times[name].append(time.perf_counter() - t0)
             iters[name] += used
