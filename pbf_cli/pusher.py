@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import bisect
 import math
 
-from .scene import Pusher
+from .scene import Pusher, keyframe_segment
 
 
 def wall_position(pusher: Pusher, t: float) -> float:
@@ -13,18 +12,8 @@ def wall_position(pusher: Pusher, t: float) -> float:
     if pusher.oscillate is not None:
         o = pusher.oscillate
         return o.rest + o.amplitude * math.sin(2.0 * math.pi * t / o.period)
-    keys = pusher.keyframes
-    t0, t_end = keys[0][0], keys[-1][0]
-    if pusher.repeat and t_end > t0 and t > t_end:
-        t = t0 + math.fmod(t - t0, t_end - t0)
-    if t <= t0:
-        return keys[0][1]
-    if t >= t_end:
-        return keys[-1][1]
-    times = [k[0] for k in keys]
-    i = bisect.bisect_right(times, t)
-    (ta, xa), (tb, xb) = keys[i - 1], keys[i]
-    return xa + (xb - xa) * (t - ta) / (tb - ta)
+    xa, xb, f = keyframe_segment(pusher.keyframes, pusher.repeat, t)
+    return xa + (xb - xa) * f
 
 
 def extent(pusher: Pusher) -> tuple[float, float]:

@@ -114,8 +114,9 @@ class Simulation:
         self.time = 0.0
         self.substep_floor = s.substeps  # error-target mode: fewest substeps the next frame takes
         self.bounds = Bounds() if s.guard else None
+        self.boundary_speed = moving_speed(scene)
         self.energy = Energy(self.model.rest_volume * scene.fluid.rest_density, s.gravity,
-                             scene.domain.min, scene.domain.max, self.n, moving_speed(scene))
+                             scene.domain.min, scene.domain.max, self.n, self.boundary_speed)
         self._move_walls(0.0)
         if scene.obstacles:
             self.solver.project_state()
@@ -184,7 +185,8 @@ class Simulation:
         t0 = self.frame * self.frame_dt
         elapsed, taken, total, error, met, cfl, missed = 0.0, 0, 0, -1.0, True, 0.0, 0.0
         while True:
-            speed = self.solver.max_speed() if s.cfl is not None else 0.0
+            # A moving wall or obstacle counts as fast as it can move (it meets still fluid).
+            speed = max(self.solver.max_speed(), self.boundary_speed) if s.cfl is not None else 0.0
             left = self.frame_dt - elapsed
             n_left = math.ceil(left * floor / self.frame_dt - 1e-9)
             if s.cfl is not None:

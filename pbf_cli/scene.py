@@ -7,6 +7,7 @@ metres, seconds, kilograms per cubic metre.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import hashlib
 import json
@@ -92,20 +93,26 @@ class Obstacle:
 
     def translation(self, t: float) -> tuple[float, ...]:
         """The translation [m] at time t [s] (the shape's own translate when not keyframed)."""
-        keys = self.keyframes
-        if not keys:
+        if not self.keyframes:
             return self.shape.translate
-        t0, t_end = keys[0][0], keys[-1][0]
-        if self.repeat and t_end > t0 and t > t_end:
-            t = t0 + math.fmod(t - t0, t_end - t0)
-        if t <= t0:
-            return keys[0][1]
-        if t >= t_end:
-            return keys[-1][1]
-        i = next(k for k in range(1, len(keys)) if keys[k][0] >= t)
-        (ta, xa), (tb, xb) = keys[i - 1], keys[i]
-        f = (t - ta) / (tb - ta)
+        xa, xb, f = keyframe_segment(self.keyframes, self.repeat, t)
         return tuple(a + (b - a) * f for a, b in zip(xa, xb))
+
+
+def keyframe_segment(keys, repeat: bool, t: float):
+    """(value before, value after, fraction between) of a keyframe schedule ((t, value), ...)
+    at time t: linear between keys, held before the first and after the last, looped with
+    `repeat`. The pusher's wall and a moving obstacle's translation both read it."""
+    t0, t_end = keys[0][0], keys[-1][0]
+    if repeat and t_end > t0 and t > t_end:
+        t = t0 + math.fmod(t - t0, t_end - t0)
+    if t <= t0:
+        return keys[0][1], keys[0][1], 0.0
+    if t >= t_end:
+        return keys[-1][1], keys[-1][1], 0.0
+    i = bisect.bisect_right([k[0] for k in keys], t)
+    (ta, xa), (tb, xb) = keys[i - 1], keys[i]
+    return xa, xb, (t - ta) / (tb - ta)
 
 
 @dataclass(frozen=True)
