@@ -49,6 +49,14 @@ def terms_for(scene: Scene):
     )
 
 
+def local_origin(scene: Scene) -> np.ndarray:
+    """Where the solver's coordinates start: domain.min for a domain far from the origin (more
+    than twice its own size away), else 0, so that such scenes run exactly as they always did."""
+    lo, hi = np.asarray(scene.domain.min, float), np.asarray(scene.domain.max, float)
+    far = np.abs(np.concatenate([lo, hi])).max() > 2.0 * (hi - lo).max()
+    return lo if far else np.zeros_like(lo)
+
+
 class Simulation:
     """A scene being simulated; Taichi must be initialised before this is built."""
 
@@ -62,10 +70,14 @@ class Simulation:
                                         s.kernel)
         positions, velocities = seed_positions(scene, self.layout)
         self.n = len(positions)
-        self.solver = PBFSolver(self.model, self.n, s.gravity, scene.domain.min, scene.domain.max,
+        # The solver works in coordinates local to the domain (float32 far from the origin would
+        # lose its corrections); frames and checks see world coordinates.
+        self.origin = local_origin(scene)
+        lo, hi = self._local(scene.domain.min), self._local(scene.domain.max)
+        self.solver = PBFSolver(self.model, self.n, s.gravity, lo, hi,
                                 terms_for(scene), seed=scene.scene.seed,
                                 boundary_jitter=s.boundary_jitter)
-        self.solver.set_state(positions, velocities)
+        self.solver.set_state(positions - self.origin, velocities)
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
         self.time = 0.0
@@ -79,7 +91,10 @@ class Simulation:
         p = self.scene.pusher
         if p is not None:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
-        self.solver.set_walls(lo, hi)
+        self.solver.set_walls(self._local(lo), self._local(hi))
+
+    def _local(self, world) -> list[float]:
+        return [float(x - o) for x, o in zip(world, self.origin)]
 
     def substeps_for_frame(self, max_speed: float) -> int:
         s = self.scene.solver
@@ -109,14 +124,19 @@ class Simulation:
         return substeps, total_iterations / substeps, error
 
     def state(self) -> dict[str, np.ndarray]:
-        return self.solver.state()
+        """Particles in id order, positions in world coordinates (float64 when shifted)."""
+        state = self.solver.state()
+        if self.origin.any():
+            state["positions"] = state["positions"].astype(np.float64) + self.origin
+        return state
 
     def snapshot(self) -> dict:
-        """What a checkpoint holds: the solver's internal-order state, frame, time and walls."""
+        """What a checkpoint holds: the solver's internal-order state (local coordinates, with
+        their origin), frame, time and walls."""
         snap = self.solver.snapshot()
-        snap.update(frame=self.frame, time=self.time,
-                    walls_min=tuple(float(x) for x in self.solver.box_lo.to_numpy()),
-                    walls_max=tuple(float(x) for x in self.solver.box_hi.to_numpy()))
+        snap.update(frame=self.frame, time=self.time, origin=tuple(float(x) for x in self.origin),
+                    walls_min=tuple(float(x) for x in self.solver.box_lo.to_numpy() + self.origin),
+                    walls_max=tuple(float(x) for x in self.solver.box_hi.to_numpy() + self.origin))
         return snap
 
     def restore(self, snap: dict) -> None:
@@ -125,6 +145,9 @@ class Simulation:
             raise ValueError(f"checkpoint holds {snap['positions'].shape[0]} particles in "
                              f"{snap['positions'].shape[1]}D, the scene {self.n} in "
                              f"{self.scene.dim}D")
+        shift = np.asarray(snap.get("origin", (0.0,) * self.scene.dim)) - self.origin
+        if shift.any():  # written with another origin: same world positions, no longer bit-exact
+            snap = {**snap, "positions": (snap["positions"] + shift).astype(np.float32)}
         self.solver.restore(snap)
         self.frame = int(snap["frame"])
         self.time = self.frame * self.frame_dt

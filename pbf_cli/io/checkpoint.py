@@ -3,7 +3,8 @@
 A checkpoint holds the particle arrays in the solver's *internal* order (it re-sorts particles by
 cell every substep, and that order decides the neighbour order and hence the float summation
 order), together with the particle ids, the substep counter the boundary jitter hashes, the frame,
-the simulated time, the walls (pusher state) and the scene's physics hash. Restoring those exactly
+the simulated time, the walls (pusher state), the origin of the solver's local coordinates
+(positions are stored local, exactly as the solver holds them) and the scene's physics hash. Restoring those exactly
 makes a resumed run continue bit for bit. NumPy `.npz` only, read with allow_pickle=False.
 """
 
@@ -77,6 +78,7 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
         "dimension": np.int64(dim),
         "walls_min": np.asarray(state["walls_min"], dtype=np.float64),
         "walls_max": np.asarray(state["walls_max"], dtype=np.float64),
+        "origin": np.asarray(state.get("origin", (0.0,) * dim), dtype=np.float64),
         "positions": np.ascontiguousarray(state["positions"], dtype=np.float32),
         "velocities": np.ascontiguousarray(state["velocities"], dtype=np.float32),
         "ids": np.ascontiguousarray(state["ids"], dtype=np.int32),
@@ -116,7 +118,8 @@ def load_checkpoint(path: Path) -> Checkpoint:
     state.update(frame=int(data["frame"]), time=float(data["time"]), tick=int(data["tick"]),
                  neighbour_capacity=int(data.get("neighbour_capacity", 0)),
                  walls_min=tuple(float(x) for x in data["walls_min"]),
-                 walls_max=tuple(float(x) for x in data["walls_max"]))
+                 walls_max=tuple(float(x) for x in data["walls_max"]),
+                 origin=tuple(float(x) for x in data.get("origin", np.zeros(dim))))
     return Checkpoint(Path(path), state["frame"], state["time"], str(data["scene_sha256"]), state)
 
 
