@@ -205,7 +205,7 @@ class Job:
             if self.lock.took_over:
                 o = self.lock.took_over
                 self.on_event({"event": "lock_taken_over", "pid": o.get("pid"),
-                               "host": o.get("host")})
+                               "host": o.get("host"), "job_id": o.get("job_id")})
             self.plan = self._plan()
         except BaseException:
             self.close()

@@ -7,7 +7,7 @@
   checkpoint   frame, file, seconds
   interrupted  signal, frame, checkpoint
   warning      message
-  lock_taken_over  pid, host (a stale lock of a dead process)
+  lock_taken_over  pid, host, job_id (a stale lock: dead process, same Slurm job, old heartbeat)
   done         frames_written, wall_seconds
   error        exit_code, message (then the process exits with that code)
 """
@@ -75,8 +75,8 @@ def text_event(obj: dict, stream: TextIO | None = None) -> None:
     elif kind == "warning":
         line = f"warning: {obj['message']}"
     elif kind == "lock_taken_over":
-        line = (f"warning: took over the stale lock of pid {obj.get('pid')} "
-                f"(no longer running)")
+        line = (f"warning: took over the stale lock of pid {obj.get('pid')} on host "
+                f"{obj.get('host')} (no longer running, or its heartbeat stopped)")
     else:
         return
     stream.write(line + "\n")

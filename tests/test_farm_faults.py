@@ -80,3 +80,62 @@ def test_scene_10_km_from_the_origin_gives_the_same_frames_shifted(tmp_path, ref
     assert r.exit_code == 0, r.output
     after = digests(out)
     assert {k: after[k] for k in before} == before and len(after) == LAST + 1
+
+
+# --------------------------------------------------------------------------- preemption onto another node
+
+
+def _dead_lock_of(out, monkeypatch, host):
+    """A lock taken on `host` whose node then died: its file stays, its flock and heartbeat go."""
+    monkeypatch.setattr(socket, "gethostname", lambda: host)
+    lock = OutputLock(out).acquire()
+    lock._beating[0].set()
+    lock._beating[1].join()
+    os.close(lock.fd)  # what a dead node leaves behind: the file, no flock, no heartbeat
+    monkeypatch.undo()
+    return json.loads((out / LOCK).read_text())
+
+
+def test_lock_of_another_host_is_taken_over_once_its_heartbeat_is_stale(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    owner = _dead_lock_of(out, monkeypatch, "node-a")
+    assert owner["host"] == "node-a"
+    monkeypatch.setattr(socket, "gethostname", lambda: "node-b")
+    with pytest.raises(LockHeld, match="node-a.*heartbeat is 0 s old.*taken over once it is 120 s"):
+        OutputLock(out).acquire()
+    old = time.time() - 121
+    os.utime(out / LOCK, (old, old))
+    lock = OutputLock(out).acquire()
+    assert lock.took_over["host"] == "node-a"
+    assert json.loads((out / LOCK).read_text())["host"] == "node-b"
+    lock.release()
+    assert not (out / LOCK).exists()
+
+
+def test_lock_heartbeat_keeps_a_live_owner(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    lock = OutputLock(out, heartbeat=0.05).acquire()
+    old = time.time() - 1000
+    os.utime(out / LOCK, (old, old))
+    time.sleep(0.3)
+    assert time.time() - (out / LOCK).stat().st_mtime < 5  # refreshed by the owner
+    lock.release()
+
+
+def test_requeued_slurm_job_takes_over_its_own_lock_on_another_node(tmp_path, monkeypatch,
+                                                                     scene_file, reference):
+    out = copy_of(reference, tmp_path)
+    monkeypatch.setenv("SLURM_JOB_ID", "4242")
+    owner = _dead_lock_of(out, monkeypatch, "node-a")
+    assert owner["job_id"] == "4242"
+    monkeypatch.setattr(socket, "gethostname", lambda: "node-b")
+    monkeypatch.setenv("SLURM_JOB_ID", "9999")  # another job: the fresh heartbeat is respected
+    r = pbf("run", scene_file, "--out", out, "--resume")
+    assert r.exit_code == 2 and "node-a, Slurm job 4242" in r.stderr
+    monkeypatch.setenv("SLURM_JOB_ID", "4242")  # the same job, requeued onto node-b
+    r = pbf("run", scene_file, "--out", out, "--resume")
+    assert r.exit_code == 0, r.output
+    assert "took over the stale lock" in r.stderr and "node-a" in r.stderr
+    assert not (out / LOCK).exists()

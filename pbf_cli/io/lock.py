@@ -1,9 +1,16 @@
 """DIR/pbf.lock: one job per output folder.
 
-The lock file names its owner (pid and host) for people and for other hosts; on this host the
-owner also holds an flock() on it for as long as it lives, so two jobs racing for a stale lock
-cannot both win. A lock left by a dead process on this host is taken over; a lock from another
-host cannot be checked and is refused (delete it by hand if that job is gone).
+The lock file names its owner (pid, host and, under Slurm, the scheduler's job id) for people and
+for other hosts; the owner also holds an flock() on it for as long as it lives, so two jobs racing
+for a stale lock cannot both win, and refreshes the file's modification time every
+HEARTBEAT_SECONDS (a heartbeat, stamped by the file server on shared storage).
+
+A lock is stale, and taken over, when
+  - its owner ran on this host and that process is gone, or
+  - it names the same scheduler job id as ours (SLURM_JOB_ID): the scheduler runs one instance of
+    a job at a time, so the owner was an earlier run of this job, requeued (perhaps onto another
+    node), or
+  - its heartbeat is older than STALE_SECONDS, whatever its host (a preempted or crashed node).
 """
 
 from __future__ import annotations
@@ -13,10 +20,13 @@ import fcntl
 import json
 import os
 import socket
+import threading
 import time
 from pathlib import Path
 
 LOCK = "pbf.lock"
+HEARTBEAT_SECONDS = 30.0  # how often a live owner refreshes the lock file's mtime
+STALE_SECONDS = 120.0  # a lock whose heartbeat is older than this is stale on any host
 
 
 class LockHeld(RuntimeError):
@@ -48,16 +58,24 @@ def _read_owner(fd: int) -> dict:
 
 
 def _describe(owner: dict) -> str:
-    return f"pid {owner.get('pid', '?')} on host {owner.get('host', '?')}"
+    job = f", Slurm job {owner['job_id']}" if owner.get("job_id") else ""
+    return f"pid {owner.get('pid', '?')} on host {owner.get('host', '?')}{job}"
+
+
+def _job_id() -> str | None:
+    return os.environ.get("SLURM_JOB_ID") or None
 
 
 class OutputLock:
     """Context manager: acquire() refuses with LockHeld, release() removes the file if ours."""
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, heartbeat: float = HEARTBEAT_SECONDS,
+                 stale_after: float = STALE_SECONDS):
         self.path = Path(directory) / LOCK
         self.fd: int | None = None
         self.took_over: dict | None = None  # the stale owner replaced, if any
+        self.heartbeat, self.stale_after = heartbeat, stale_after
+        self._beating: tuple[threading.Event, threading.Thread] | None = None
 
     def acquire(self) -> "OutputLock":
         host = socket.gethostname()
@@ -81,12 +99,11 @@ class OutputLock:
                 owner = _read_owner(fd)
                 if owner:
                     mine = owner.get("pid") == os.getpid() and owner.get("host") == host
-                    if owner.get("host") != host and not mine:
-                        raise LockHeld(self._held_message(owner, other_host=True))
-                    if not mine and _pid_alive(int(owner.get("pid", -1))):
-                        raise LockHeld(self._held_message(owner))
+                    age = time.time() - os.fstat(fd).st_mtime
+                    if not (mine or self._stale(owner, host, age)):
+                        raise LockHeld(self._held_message(owner, age, owner.get("host") != host))
                     self.took_over = None if mine else owner
-                text = json.dumps({"pid": os.getpid(), "host": host,
+                text = json.dumps({"pid": os.getpid(), "host": host, "job_id": _job_id(),
                                    "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}) + "\n"
                 os.ftruncate(fd, 0)
                 os.lseek(fd, 0, os.SEEK_SET)
@@ -100,16 +117,46 @@ class OutputLock:
                         pass
                 raise
             self.fd = fd
+            self._start_heartbeat()
             return self
         raise LockHeld(f"{self.path}: could not take the lock (it keeps changing hands)")
 
-    def _held_message(self, owner: dict, other_host: bool = False) -> str:
-        msg = f"--out {self.path.parent}: in use by another pbf job ({_describe(owner)}; lock file {self.path})"
+    def _stale(self, owner: dict, host: str, age: float) -> bool:
+        if owner.get("host") == host and not _pid_alive(int(owner.get("pid", -1))):
+            return True
+        if owner.get("job_id") and str(owner.get("job_id")) == _job_id():
+            return True
+        return age > self.stale_after
+
+    def _held_message(self, owner: dict, age: float = 0.0, other_host: bool = False) -> str:
+        msg = (f"--out {self.path.parent}: in use by another pbf job ({_describe(owner)}; "
+               f"lock file {self.path})")
         if other_host:
-            msg += "; if that job is no longer running, delete the lock file"
+            msg += (f"; its heartbeat is {age:.0f} s old: if that job is no longer running, the "
+                    f"lock is taken over once it is {self.stale_after:.0f} s old (or delete the "
+                    f"lock file)")
         return msg
 
+    def _start_heartbeat(self) -> None:
+        stop, fd = threading.Event(), self.fd
+
+        def beat() -> None:
+            while not stop.wait(self.heartbeat):
+                try:
+                    os.utime(fd)
+                except OSError:
+                    pass
+
+        thread = threading.Thread(target=beat, name="pbf-lock-heartbeat", daemon=True)
+        thread.start()
+        self._beating = (stop, thread)
+
     def release(self) -> None:
+        if self._beating is not None:
+            stop, thread = self._beating
+            stop.set()
+            thread.join()  # no utime() on a closed (perhaps reused) descriptor
+            self._beating = None
         if self.fd is None:
             return
         try:
