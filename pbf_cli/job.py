@@ -6,6 +6,7 @@ half-written output.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import re
@@ -21,10 +22,10 @@ from typing import Callable
 from . import __version__
 from .io.checkpoint import CHECKPOINT_DIR, Checkpoint, find_checkpoint, save_checkpoint
 from .io.lock import LockHeld, OutputLock
-from .io.manifest import MANIFEST, Manifest
+from .io.manifest import JOURNAL, MANIFEST, Manifest
 from .io.ply import PlyExporter, frame_name
 from .layout import MAX_PARTICLES, Layout, plan_layout
-from .scene import Scene, SceneError
+from .scene import MAX_FRAMES, Scene, SceneError
 from .solver.model import estimate_memory
 
 
@@ -109,7 +110,8 @@ def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
 
 
 def _is_ours(name: str) -> bool:
-    return (name.startswith("frame_") and name.endswith(".ply")) or name in (MANIFEST, "checkpoint")
+    return ((name.startswith("frame_") and name.endswith(".ply"))
+            or name in (MANIFEST, JOURNAL, "checkpoint"))
 
 
 def clear_output(out: Path) -> None:
@@ -136,12 +138,20 @@ def frame_range(spec: str, scene_frames: int) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d*)\s*(:?)\s*(\d*)\s*", spec)
     if not m or not (m.group(1) or m.group(3)) or (not m.group(2) and not m.group(1)):
         raise ValueError(f"expected N or A:B (frame numbers), got {spec!r}")
+    digits = max(len(m.group(1).lstrip("0")), len(m.group(3).lstrip("0")))
+    if digits > len(str(MAX_FRAMES)):  # before int(): a 5000-digit number is no frame either
+        raise ValueError(f"expected frame numbers <= {MAX_FRAMES} (the scene's frame limit), "
+                         f"got a {digits}-digit number")
     if not m.group(2):
-        return 0, int(m.group(1))
-    first = int(m.group(1)) if m.group(1) else 0
-    last = int(m.group(3)) if m.group(3) else scene_frames
+        first, last = 0, int(m.group(1))
+    else:
+        first = int(m.group(1)) if m.group(1) else 0
+        last = int(m.group(3)) if m.group(3) else scene_frames
     if first > last:
         raise ValueError(f"expected A <= B in A:B, got {first}:{last}")
+    if last > MAX_FRAMES:
+        raise ValueError(f"expected frame numbers <= {MAX_FRAMES} (the scene's frame limit), "
+                         f"got {last}")
     return first, last
 
 
@@ -257,10 +267,9 @@ class Job:
                                   f"resume, pass --overwrite to start again")
         kept = [e for e in entries if (self.out / e["file"]).is_file()]
         present = {e["frame"] for e in kept}
-        missing = [f for f in range(first, last + 1) if f not in present]
-        if not missing:
+        gap = next((f for f in range(first, last + 1) if f not in present), None)
+        if gap is None:
             return ResumePlan(first, last, None, last + 1, kept, previous, finished=True)
-        gap = missing[0]
         warn = (lambda msg: self.on_event({"event": "warning", "message": msg}))
         ckpt, foreign = find_checkpoint(self.out, digest, at_most=gap, warn=warn)
         if ckpt is None and foreign and previous is None:
@@ -269,8 +278,8 @@ class Job:
             raise OutputError(f"--out {self.out}: checkpoint {ckpt.path.name} holds "
                               f"{ckpt.state['positions'].shape[0]} particles, the scene "
                               f"{self.layout.particles}")
-        # Frames before the gap are listed and on disk (the manifest is rewritten after each
-        # frame's atomic rename), so they stand; every frame from the gap on is re-created.
+        # Frames before the gap are listed and on disk (each frame's entry is journalled after
+        # its atomic rename), so they stand; every frame from the gap on is re-created.
         return ResumePlan(first, last, ckpt, gap, kept, previous)
 
     # ------------------------------------------------------------------ the run
@@ -296,7 +305,8 @@ class Job:
                            "particles": sim.n,
                            "resumed_from": plan.start.frame if plan.start else None})
             manifest = self._manifest(sim, digest)
-            self._write_manifest(manifest)
+            with stop.critical():
+                self._write_manifest(manifest)
             exporter = PlyExporter(out, scene.dim, scene.output.attributes,
                                    scene.fluid.rest_density)
             totals = {"frames": 0, "substeps": 0, "checkpoints": 0}
@@ -305,22 +315,24 @@ class Job:
             frame_start = [time.perf_counter()]
 
             def write(index: int, state: dict, stats: dict) -> None:
-                listed = index in manifest.frame_numbers()
-                try:
-                    name, sha = exporter.write(index, state)
-                except OSError as e:
-                    raise WriteFailed(e.errno, f"cannot write {frame_name(index)}: "
-                                               f"{e.strerror or e}") from None
-                now = time.perf_counter()
-                manifest.add_frame({"frame": index, "file": name,
-                                    "time": round(index * sim.frame_dt, 12), "sha256": sha,
-                                    "wall_seconds": round(now - frame_start[0], 6), **stats})
-                try:
-                    self._write_manifest(manifest)
-                except WriteFailed:
-                    if not listed:  # keep the folder exactly as the manifest on disk lists it
-                        (out / name).unlink(missing_ok=True)
-                    raise
+                with stop.critical():  # a second signal waits: no frame renamed but unlisted
+                    listed = index in manifest.frame_numbers()
+                    try:
+                        name, sha = exporter.write(index, state)
+                    except OSError as e:
+                        raise WriteFailed(e.errno, f"cannot write {frame_name(index)}: "
+                                                   f"{e.strerror or e}") from None
+                    now = time.perf_counter()
+                    entry = {"frame": index, "file": name,
+                             "time": round(index * sim.frame_dt, 12), "sha256": sha,
+                             "wall_seconds": round(now - frame_start[0], 6), **stats}
+                    try:
+                        manifest.append_frame(entry)
+                    except OSError as e:
+                        if not listed:  # keep the folder exactly as the manifest on disk lists it
+                            (out / name).unlink(missing_ok=True)
+                        raise WriteFailed(e.errno, f"cannot write {MANIFEST}: "
+                                                   f"{e.strerror or e}") from None
                 frame_start[0] = now
                 totals["frames"] += 1
                 totals["substeps"] += stats["substeps"]
@@ -328,7 +340,8 @@ class Job:
             def checkpoint() -> None:
                 c0 = time.perf_counter()
                 try:
-                    path = save_checkpoint(out, sim.snapshot(), digest, __version__)
+                    with stop.critical():
+                        path = save_checkpoint(out, sim.snapshot(), digest, __version__)
                 except OSError as e:
                     raise WriteFailed(e.errno, f"cannot write checkpoint for frame {sim.frame}: "
                                                f"{e.strerror or e}") from None
@@ -344,17 +357,17 @@ class Job:
                 if progress is not None:
                     progress(report)
 
-            sim.run(plan.last, write, after_frame, plan.write_from, stop.requested)
-            interrupted = stop.signum is not None and sim.frame < plan.last
-            if every and last_checkpoint[0] != sim.frame:
-                checkpoint()  # at the end (chunks and longer runs continue from it) or on a signal
-            job = manifest.data["jobs"][-1]
-            job["status"] = "interrupted" if interrupted else "done"
-            job["last_written"] = max(manifest.frame_numbers(), default=None)
-            listed = set(manifest.frame_numbers())
-            manifest.data["complete"] = all(f in listed for f in range(
-                manifest.data["first_frame"], manifest.data["last_frame"] + 1))
-            self._write_manifest(manifest)
+            try:
+                sim.run(plan.last, write, after_frame, plan.write_from, stop.requested)
+                with stop.critical():
+                    interrupted = stop.signum is not None and sim.frame < plan.last
+                    if every and last_checkpoint[0] != sim.frame:
+                        checkpoint()  # at the end (chunks continue from it) or on a signal
+                    self._finish(manifest, stop, None, interrupted)
+            except BaseException as e:  # blow-up, write failure, second signal: say so, re-raise
+                if manifest.data["jobs"][-1]["status"] == "running":
+                    self._finish(manifest, stop, e)
+                raise
             if interrupted:
                 self.on_event({"event": "interrupted", "signal": signal.Signals(stop.signum).name,
                                "frame": sim.frame,
@@ -396,6 +409,34 @@ class Job:
             "checkpoint_every": scene.output.checkpoint_every,
             "jobs": jobs,
         }, kept)
+
+    def _finish(self, manifest: Manifest, stop: "_StopSignals", error: BaseException | None,
+                interrupted: bool = False) -> None:
+        """The job's closing record (status, last frame, completeness), manifest compacted. After
+        an error it is best effort: the journal already lists every frame on disk."""
+        with stop.critical():  # no abandoning half way through the closing record
+            self._close_record(manifest, error, interrupted)
+
+    def _close_record(self, manifest: Manifest, error: BaseException | None,
+                      interrupted: bool) -> None:
+        job = manifest.data["jobs"][-1]
+        if error is None:
+            job["status"] = "interrupted" if interrupted else "done"
+        elif isinstance(error, JobInterrupted):
+            job["status"] = "interrupted"
+        else:
+            job["status"] = "failed"
+            job["exit_code"] = 1
+            job["error"] = str(error).splitlines()[0] if str(error) else type(error).__name__
+        job["last_written"] = max(manifest.frame_numbers(), default=None)
+        listed = set(manifest.frame_numbers())
+        manifest.data["complete"] = all(f in listed for f in range(
+            manifest.data["first_frame"], manifest.data["last_frame"] + 1))
+        try:
+            self._write_manifest(manifest)
+        except WriteFailed:
+            if error is None:
+                raise
 
     def _write_manifest(self, manifest: Manifest) -> None:
         try:
@@ -446,13 +487,16 @@ def _cpu_name() -> str:
 
 class _StopSignals:
     """SIGTERM / SIGINT set a flag the frame loop reads between frames; a second one abandons
-    the frame in progress at once (every file is written atomically, so nothing is torn)."""
+    the frame in progress at once, unless it arrives inside a critical section (a frame being
+    renamed and journalled, a checkpoint, the closing manifest): then it only stops the job at
+    the next frame boundary, which the first signal does anyway."""
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
     def __init__(self):
         self.signum: int | None = None
         self._old: dict = {}
+        self._critical = 0
 
     def __enter__(self) -> "_StopSignals":
         if threading.current_thread() is threading.main_thread():
@@ -464,7 +508,16 @@ class _StopSignals:
         if self.signum is None:
             self.signum = signum
             return
-        raise JobInterrupted(signum, -1, None, abandoned=True)
+        if self._critical == 0:
+            raise JobInterrupted(signum, -1, None, abandoned=True)
+
+    @contextlib.contextmanager
+    def critical(self):
+        self._critical += 1
+        try:
+            yield
+        finally:
+            self._critical -= 1
 
     def requested(self) -> bool:
         return self.signum is not None

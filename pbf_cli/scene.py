@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 WALLS = ("x-", "x+", "y-", "y+", "z-", "z+")
+MAX_FRAMES = 10_000_000  # the largest scene.frames (and frame number anywhere)
 OUTPUT_ATTRIBUTES = ("velocity", "density", "id")
 
 
@@ -173,10 +174,12 @@ class Scene:
         return d
 
     def physics_hash(self) -> str:
-        """SHA-256 of every resolved key except scene.frames (extending a run keeps its hash) and
+        """SHA-256 of every resolved key except scene.frames (extending a run keeps its hash),
+        scene.name (a label, not physics: a renamed scene still resumes) and
         output.checkpoint_every (it changes no byte of the output), so --resume can trust it."""
         d = self.to_dict()
         d["scene"].pop("frames")
+        d["scene"].pop("name")
         d["output"].pop("checkpoint_every")
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
@@ -356,7 +359,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     info = SceneInfo(
         name=t.str("name", "scene"),
         dimension=t.int("dimension"),
-        frames=t.int("frames", 120, lo=0, hi=10_000_000),
+        frames=t.int("frames", 120, lo=0, hi=MAX_FRAMES),
         fps=t.float("fps", 30.0, lo=0.0, lo_open=True, hi=1e6),
         seed=t.int("seed", 0, lo=0, hi=2**32 - 1),
     )

@@ -23,7 +23,7 @@ from batch_helpers import digests, frames, pbf, same_frames, spawn, stop, wait_f
 from pbf_cli.io.checkpoint import (CheckpointError, find_checkpoint, list_checkpoints,
                                    load_checkpoint, save_checkpoint)
 from pbf_cli.io.lock import LOCK, LockHeld, OutputLock
-from pbf_cli.io.manifest import MANIFEST
+from pbf_cli.io.manifest import JOURNAL, MANIFEST, Manifest
 from pbf_cli.job import frame_range
 from pbf_cli.scene import load_scene
 from tiny_scenes import TINY_2D
@@ -52,7 +52,7 @@ def reference(tmp_path_factory, scene_file):
 
 
 def manifest(out):
-    return json.loads((out / MANIFEST).read_text())
+    return Manifest.load(out / MANIFEST)  # with the per-frame journal of a killed job merged
 
 
 def listed(out):
@@ -316,7 +316,7 @@ def _fail_fsync(monkeypatch, pattern):
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
 @pytest.mark.parametrize("what, pattern", [("frame", r"^\.frame_0009\.ply\.tmp"),
-                                           ("manifest", r"^\.manifest\.json\.tmp"),
+                                           ("manifest", r"^manifest\.journal$"),
                                            ("checkpoint", r"^\.frame_000008\.npz\.tmp")])
 def test_disk_full_keeps_earlier_frames_and_manifest(tmp_path, monkeypatch, scene_file,
                                                      reference, what, pattern):
@@ -326,9 +326,9 @@ def test_disk_full_keeps_earlier_frames_and_manifest(tmp_path, monkeypatch, scen
 
         def fsync(fd):
             name = os.path.basename(os.readlink(f"/proc/self/fd/{fd}"))
-            if name.startswith(".manifest.json.tmp"):
+            if name == JOURNAL:
                 calls["n"] += 1
-                if calls["n"] == 11:  # the manifest is written once at the start, then per frame
+                if calls["n"] == 10:  # one journal line per frame: fail frame 9's
                     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
             return real(fd)
 

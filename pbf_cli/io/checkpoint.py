@@ -10,7 +10,6 @@ makes a resumed run continue bit for bit. NumPy `.npz` only, read with allow_pic
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 import zipfile
@@ -24,7 +23,7 @@ from .ply import write_atomic
 
 CHECKPOINT_DIR = "checkpoint"
 FORMAT = 1
-KEEP = 2  # the newest checkpoints kept; older ones are deleted after a successful write
+KEEP = 2  # checkpoints kept at or before the one just written; older ones are deleted
 _NAME = re.compile(r"^frame_(\d{6,})\.npz$")
 ARRAYS = ("positions", "velocities", "ids", "density_ratio")
 SCALARS = ("format", "frame", "time", "tick", "particles", "dimension")
@@ -61,7 +60,10 @@ def list_checkpoints(out: Path) -> list[tuple[int, Path]]:
 
 
 def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_version: str) -> Path:
-    """Write one checkpoint atomically (temporary name, fsync, rename); keep the newest KEEP."""
+    """Write one checkpoint atomically (temporary name, fsync, rename). Pruning goes by the
+    simulation time of the run in progress: of the checkpoints at or before this frame the newest
+    KEEP stay; later ones (a longer run's, being re-run over an earlier range) are not touched,
+    they are pruned once this run passes them."""
     d = Path(out) / CHECKPOINT_DIR
     d.mkdir(exist_ok=True)
     frame = int(state["frame"])
@@ -86,8 +88,8 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
     }
     path = d / checkpoint_name(frame)
     write_atomic(path, lambda f: np.savez(f, **arrays))
-    _fsync_dir(d)
-    for _, old in list_checkpoints(out)[KEEP:]:
+    behind = [p for f, p in list_checkpoints(out) if f <= frame]
+    for old in behind[KEEP:]:
         old.unlink(missing_ok=True)
     return path
 
@@ -146,16 +148,3 @@ def find_checkpoint(out: Path, scene_sha256: str, at_most: int | None = None,
             continue
         return ckpt, foreign
     return None, foreign
-
-
-def _fsync_dir(d: Path) -> None:
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

@@ -31,8 +31,23 @@ def encode_ply(positions: np.ndarray, attributes: dict[str, np.ndarray]) -> byte
     return mesh.export(file_type="ply", encoding="binary")
 
 
+def fsync_dir(d: Path) -> None:
+    """Make a rename (or a new file) in folder d durable: fsync the folder itself."""
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def write_atomic(path: Path, data: bytes | Callable[[BinaryIO], None]) -> None:
-    """Write to a temporary name in the same folder, then rename: never a truncated file.
+    """Write to a temporary name in the same folder, fsync, rename, fsync the folder: never a
+    truncated file, and the rename survives a power cut.
 
     `data` is the bytes, or a function that writes them to the open file (np.savez)."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
@@ -48,6 +63,7 @@ def write_atomic(path: Path, data: bytes | Callable[[BinaryIO], None]) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    fsync_dir(path.parent)
 
 
 class PlyExporter:
