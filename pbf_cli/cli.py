@@ -77,6 +77,13 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
             raise
         log.event({"event": "error", "exit_code": e.exit_code, "message": e.format_message()})
         click.get_current_context().exit(e.exit_code)
+    except Exception as e:  # noqa: BLE001 - Taichi or a bug: still one JSON object per line
+        if log is None:
+            raise
+        first = (str(e).strip().splitlines() or [""])[0]
+        log.event({"event": "error", "exit_code": 1,
+                   "message": f"internal error ({type(e).__name__}): {first}"})
+        click.get_current_context().exit(1)
 
 
 def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose):

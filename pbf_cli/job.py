@@ -57,11 +57,50 @@ class JobInterrupted(RuntimeError):
         super().__init__(f"{msg}; continue with the same command and --resume")
 
 
-def machine_memory() -> int:
+def machine_memory(cgroup_root: Path = Path("/sys/fs/cgroup"),
+                   proc_cgroup: Path = Path("/proc/self/cgroup")) -> int:
+    """The memory this process may use: the machine's, or less where a cgroup limits it (Slurm's
+    --mem, Docker's --memory), read from cgroup v2 memory.max or v1 memory.limit_in_bytes of
+    this process's cgroup and every cgroup above it."""
     try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
-        return 8 * 2**30
+        total = 8 * 2**30
+    limit = cgroup_memory_limit(cgroup_root, proc_cgroup)
+    return min(total, limit) if limit else total
+
+
+def cgroup_memory_limit(cgroup_root: Path, proc_cgroup: Path) -> int | None:
+    """The tightest memory limit on this process's cgroups [bytes], None if there is none."""
+    try:
+        lines = Path(proc_cgroup).read_text().splitlines()
+    except OSError:
+        lines = []
+    places = []  # (folder, limit file name)
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        rel = parts[2].strip().lstrip("/")
+        if parts[0] == "0" and parts[1] == "":
+            places.append((Path(cgroup_root) / rel, "memory.max"))
+        elif "memory" in parts[1].split(","):
+            places.append((Path(cgroup_root) / "memory" / rel, "memory.limit_in_bytes"))
+    if not places:  # no /proc: the root of a namespaced cgroup view, as in a container
+        places = [(Path(cgroup_root), "memory.max"),
+                  (Path(cgroup_root) / "memory", "memory.limit_in_bytes")]
+    limits = []
+    for folder, name in places:
+        for d in (folder, *folder.parents):
+            if d == Path(cgroup_root).parent:
+                break
+            try:
+                text = (d / name).read_text().strip()
+            except OSError:
+                continue
+            if text.isdigit() and int(text) < 2**60:  # "max", or v1's "unlimited" 2^63 - page
+                limits.append(int(text))
+    return min(limits) if limits else None
 
 
 def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, int]:
@@ -83,7 +122,7 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
     if need > 0.8 * have:
         raise SceneError(scene.source, key, f"{layout.particles} particles need about "
                          f"{need / 2**30:.1f} GiB, more than this machine's "
-                         f"{have / 2**30:.1f} GiB allows")
+                         f"{have / 2**30:.1f} GiB (or its memory limit) allows")
     return layout, need
 
 

@@ -232,6 +232,8 @@ class _Table:
         v = self.data.pop(name)
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.error(name, f"expected an integer, got {_kind(v)}")
+        if abs(v) >= 10**18:  # no count or seed is this large; keeps messages one short line
+            raise self.error(name, f"expected an integer of at most 18 digits, got {_show(v)}")
         _check_range(self, name, v, lo, hi, "an integer")
         return v
 
@@ -293,12 +295,21 @@ def _kind(v: Any) -> str:
         return "a table"
     if isinstance(v, list):
         return "a list"
-    return f"{type(v).__name__} {v!r}"
+    return f"{type(v).__name__} {_show(v)}"
+
+
+def _show(v: Any) -> str:
+    """A value for an error message: a 400-digit integer is described, not printed."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**18:
+        return f"a {len(str(abs(v)))}-digit integer"
+    return repr(v)
 
 
 def _number(t: _Table, name: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise t.error(name, f"expected a number, got {_kind(v)}")
+    if isinstance(v, int) and abs(v) >= 10**300:  # float(v) would overflow (or nearly)
+        raise t.error(name, f"expected a number of magnitude below 1e300, got {_show(v)}")
     if not math.isfinite(v):
         raise t.error(name, f"expected a finite number, got {v}")
     return float(v)
@@ -306,9 +317,9 @@ def _number(t: _Table, name: str, v: Any) -> float:
 
 def _check_range(t, name, v, lo, hi, what, lo_open=False):
     if lo is not None and (v <= lo if lo_open else v < lo):
-        raise t.error(name, f"expected {what} {'>' if lo_open else '>='} {lo}, got {v}")
+        raise t.error(name, f"expected {what} {'>' if lo_open else '>='} {lo}, got {_show(v)}")
     if hi is not None and v > hi:
-        raise t.error(name, f"expected {what} <= {hi}, got {v}")
+        raise t.error(name, f"expected {what} <= {hi}, got {_show(v)}")
 
 
 def _box(t: _Table, dim: int, block: bool = False) -> Box:
@@ -388,7 +399,8 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
                                         f"got unknown attribute {a!r}")
     if len(set(attrs)) != len(attrs):
         raise t.error("attributes", "lists an attribute twice")
-    output = Output(attributes=tuple(attrs), checkpoint_every=t.int("checkpoint_every", 10, lo=0))
+    output = Output(attributes=tuple(attrs), checkpoint_every=t.int("checkpoint_every", 10, lo=0,
+                                                                          hi=MAX_FRAMES))
     t.done()
     root.done()
     return Scene(info, domain, fluid, solver, pusher, output, source=src)
@@ -402,7 +414,7 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
     if has_n == has_d:
         raise t.error("particles", "give exactly one of fluid.particles and fluid.spacing"
                                    + (", not both" if has_n else ""))
-    particles = t.int("particles", None, lo=1)
+    particles = t.int("particles", None, lo=1, hi=2**31 - 1)  # int32 particle ids
     spacing = t.float("spacing", None, lo=0.0, lo_open=True)
     rest_density = t.float("rest_density", 1000.0, lo=0.0, lo_open=True)
     jitter = t.float("jitter", 0.0, lo=0.0, hi=0.49)

@@ -22,7 +22,7 @@ from batch_helpers import digests, pbf, same_frames, spawn, stop, wait_for, writ
 from pbf_cli.io.lock import LOCK, LockHeld, OutputLock
 from pbf_cli.io.manifest import MANIFEST, Manifest
 from pbf_cli.io.ply import read_ply
-from tiny_scenes import TINY_2D
+from tiny_scenes import PLAIN_2D, TINY_2D
 
 LAST, EVERY = 12, 4
 CHEAP = {"scene.frames": LAST, "output.checkpoint_every": EVERY, "solver.substeps": 2,
@@ -139,3 +139,292 @@ def test_requeued_slurm_job_takes_over_its_own_lock_on_another_node(tmp_path, mo
     assert r.exit_code == 0, r.output
     assert "took over the stale lock" in r.stderr and "node-a" in r.stderr
     assert not (out / LOCK).exists()
+
+
+# --------------------------------------------------------------------------- huge or odd numbers
+
+
+def _numeric_keys(d, prefix=""):
+    """Every dotted key path of a tiny_scenes dict that holds a number (list elements too)."""
+    for k, v in d.items():
+        path = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            yield from _numeric_keys(v, path)
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                if isinstance(x, dict):
+                    yield from _numeric_keys(x, f"{path}[{i}]")
+                elif isinstance(x, list):
+                    for j, y in enumerate(x):
+                        yield f"{path}[{i}][{j}]"
+                elif isinstance(x, (int, float)) and not isinstance(x, bool):
+                    yield f"{path}[{i}]"
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            yield path
+
+
+@pytest.mark.parametrize("literal", ["9" * 400, "-" + "9" * 400, "1e400", "-1e400"])
+def test_huge_numbers_anywhere_are_one_line_exit_2(tmp_path, literal):
+    from tiny_scenes import scene, to_toml
+
+    keys = list(_numeric_keys(TINY_2D))
+    assert len(keys) > 20
+    for key in keys:
+        text = to_toml(scene(TINY_2D, **{key: "@HUGE@"})).replace('"@HUGE@"', literal)
+        path = tmp_path / "huge.toml"
+        path.write_text(text)
+        r = pbf("validate", path)
+        lines = r.stderr.strip().splitlines()
+        assert r.exit_code == 2 and len(lines) == 1, (key, r.stderr[-500:])
+        assert "Traceback" not in r.output and len(lines[0]) < 400, key
+        assert str(path) in lines[0], key
+
+
+def test_frames_beyond_the_frame_limit_are_one_line_exit_2(tmp_path, scene_file):
+    for spec in ("0:10000001", "99999999999999999999", "5:" + "9" * 5000, "3:" + "9" * 400):
+        r = pbf("run", scene_file, "--out", tmp_path / "o", "--frames", spec)
+        lines = r.stderr.strip().splitlines()
+        assert r.exit_code == 2 and len(lines) == 1 and "frame limit" in lines[0], (spec, r.stderr)
+        assert len(lines[0]) < 300 and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("text", [
+    "{not json", "[1, 2]", '{"frames": 3}', "[" * 100_000 + "]" * 100_000,
+    '{"frames": [], "first_frame": 0, "last_frame": ' + "9" * 400 + "}",
+    '{"frames": [], "first_frame": "zero", "last_frame": 4}',
+    '{"frames": [], "first_frame": 0, "last_frame": 1e400}',
+    '{"frames": [], "first_frame": 5, "last_frame": 2}',
+    '{"frames": [{"frame": ' + "9" * 400 + ', "file": "frame_0000.ply", "sha256": "ab"}]}',
+    '{"frames": [{"frame": -3, "file": "frame_0000.ply", "sha256": "ab"}]}',
+    '{"frames": [{"frame": true, "file": "frame_0000.ply", "sha256": "ab"}]}',
+    '{"frames": [{"frame": 0, "file": "../x.ply", "sha256": "ab"}]}',
+    b"\xff\xfe{}",
+])
+def test_malformed_manifest_is_one_line_exit_2(tmp_path, text):
+    (tmp_path / MANIFEST).write_bytes(text if isinstance(text, bytes) else text.encode())
+    for args in (["verify", tmp_path], ["checksum", tmp_path], ["verify", tmp_path, "--against",
+                                                                  tmp_path]):
+        r = pbf(*args)
+        lines = r.stderr.strip().splitlines()
+        assert r.exit_code == 2 and len(lines) == 1, (args, r.stderr[-800:])
+        assert "Traceback" not in r.output and len(lines[0]) < 400
+
+
+# --------------------------------------------------------------------------- container memory
+
+
+def _fake_cgroup(tmp_path, v2=None, v1=None, parent_v2=None):
+    root = tmp_path / "cgroup"
+    proc = tmp_path / "proc_self_cgroup"
+    lines = []
+    if v2 is not None:
+        job = root / "slurm" / "job_7" / "step_0"
+        job.mkdir(parents=True)
+        (job / "memory.max").write_text(f"{v2}\n")
+        if parent_v2 is not None:
+            (root / "slurm" / "memory.max").write_text(f"{parent_v2}\n")
+        lines.append("0::/slurm/job_7/step_0")
+    if v1 is not None:
+        d = root / "memory" / "docker" / "abc"
+        d.mkdir(parents=True)
+        (d / "memory.limit_in_bytes").write_text(f"{v1}\n")
+        lines.append("4:memory:/docker/abc")
+    proc.write_text("\n".join(lines) + "\n")
+    return root, proc
+
+
+def test_memory_check_uses_the_cgroup_limit(tmp_path):
+    from pbf_cli.job import machine_memory
+
+    physical = machine_memory(tmp_path / "none", tmp_path / "none")
+    assert physical > 2**30
+    root, proc = _fake_cgroup(tmp_path / "a", v2=512 * 2**20)
+    assert machine_memory(root, proc) == 512 * 2**20
+    root, proc = _fake_cgroup(tmp_path / "b", v2="max")
+    assert machine_memory(root, proc) == physical
+    root, proc = _fake_cgroup(tmp_path / "c", v2="max", parent_v2=2**30)  # limit on a parent
+    assert machine_memory(root, proc) == 2**30
+    root, proc = _fake_cgroup(tmp_path / "d", v1=256 * 2**20)
+    assert machine_memory(root, proc) == 256 * 2**20
+    root, proc = _fake_cgroup(tmp_path / "e", v1=9223372036854771712)  # v1's "no limit"
+    assert machine_memory(root, proc) == physical
+
+
+def test_capacity_check_refuses_a_scene_over_the_cgroup_limit(tmp_path, monkeypatch, scene_file):
+    from pbf_cli import job
+    from pbf_cli.scene import SceneError, load_scene
+
+    sc = load_scene(scene_file)
+    _, need = job.check_capacity(sc)
+    root, proc = _fake_cgroup(tmp_path, v2=int(need))  # less than need / 0.8
+    real = job.machine_memory
+    monkeypatch.setattr(job, "machine_memory", lambda: real(root, proc))
+    with pytest.raises(SceneError, match="or its memory limit"):
+        job.check_capacity(sc)
+
+
+# --------------------------------------------------------------------------- JSON log on failure
+
+
+def _json_lines(text):
+    lines = text.strip().splitlines()
+    return [json.loads(line) for line in lines]  # every line is one JSON object
+
+
+def blow_up_scene(path):
+    """PLAIN_2D scaled up 1e19 times: its kernel terms overflow float32 in the first frame."""
+    s = 1e19
+    return write_scene(path, PLAIN_2D, **{
+        "scene.frames": 6, "domain.max": [0.4 * s, 0.5 * s], "fluid.spacing": 0.02 * s,
+        "fluid.block": [{"min": [0.0, 0.0], "max": [0.4 * s, 0.1 * s]}]})
+
+
+def test_json_log_stays_json_when_the_solver_blows_up(tmp_path):
+    blow = blow_up_scene(tmp_path / "blow.toml")
+    out = tmp_path / "out"
+    r = pbf("run", blow, "--out", out, "--log-format", "json")
+    assert r.exit_code == 1, r.output
+    events = _json_lines(r.stderr)
+    assert events[0]["event"] == "start" and events[-1]["event"] == "error"
+    assert events[-1]["exit_code"] == 1 and "frame" in events[-1]["message"]
+    job = Manifest.load(out / MANIFEST)["jobs"][-1]
+    assert job["status"] == "failed" and job["exit_code"] == 1 and "frame" in job["error"]
+
+
+def test_json_log_stays_json_when_taichi_raises(tmp_path, monkeypatch, scene_file):
+    """Fault injection: Taichi's own runtime error raised from inside a frame."""
+    import taichi as ti
+
+    from pbf_cli import runner
+
+    calls = {"n": 0}
+    advance = runner.Simulation.advance_frame
+
+    def failing(self, max_speed):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise ti.lang.exception.TaichiRuntimeError("[llvm_runtime] out of memory\ndetails")
+        return advance(self, max_speed)
+
+    monkeypatch.setattr(runner.Simulation, "advance_frame", failing)
+    r = pbf("run", scene_file, "--out", tmp_path / "out", "--log-format", "json")
+    assert r.exit_code == 1
+    events = _json_lines(r.stderr)
+    assert events[-1] == {"event": "error", "exit_code": 1, "message":
+                          "internal error (TaichiRuntimeError): [llvm_runtime] out of memory"}
+    job = Manifest.load(tmp_path / "out" / MANIFEST)["jobs"][-1]
+    assert job["status"] == "failed" and job["last_written"] == 2
+
+
+# --------------------------------------------------------------------------- signals
+
+
+def test_sigterm_twice_leaves_no_unlisted_frame_and_no_running_job(tmp_path):
+    long = write_scene(tmp_path / "long.toml", TINY_2D, **{**CHEAP, "scene.frames": 150})
+    ref = tmp_path / "ref"
+    assert pbf("run", long, "--out", ref, "--quiet").exit_code == 0
+    out = tmp_path / "out"
+    proc = spawn("run", long, "--out", out, "--quiet", "--log-format", "json")
+    wait_for(out / "frame_0010.ply", proc)
+    proc.send_signal(signal.SIGTERM)
+    rc, _, err = stop(proc, signal.SIGTERM)  # the second one, at once
+    assert rc == 143, err
+    assert "Traceback" not in err and json.loads(err.strip().splitlines()[-1])["event"] == "error"
+    m = Manifest.load(out / MANIFEST)
+    assert m["jobs"][-1]["status"] == "interrupted"
+    on_disk = sorted(int(p.stem.split("_")[1]) for p in out.glob("frame_*.ply"))
+    assert on_disk == frames_listed(out) and 10 <= on_disk[-1] < 150  # no unlisted frame
+    assert pbf("verify", out).exit_code == 1  # incomplete, every listed frame intact
+    r = pbf("run", long, "--out", out, "--resume", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert same_frames(out, ref) == []
+
+
+# --------------------------------------------------------------------------- durability
+
+
+def test_every_rename_is_followed_by_an_fsync_of_its_folder(tmp_path, monkeypatch, scene_file):
+    out = tmp_path / "out"
+    out.mkdir()
+    synced = []
+    real = os.fsync
+
+    def spy(fd):
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            synced.append(st.st_ino)
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", spy)
+    assert pbf("run", scene_file, "--out", out, "--quiet").exit_code == 0
+    monkeypatch.undo()
+    # every frame rename and the two manifest writes; checkpoints sync their own folder
+    assert synced.count(out.stat().st_ino) >= LAST + 1 + 2
+    assert synced.count((out / "checkpoint").stat().st_ino) >= LAST // EVERY
+
+
+def test_manifest_is_written_whole_only_at_start_and_end(tmp_path, monkeypatch, scene_file):
+    from pbf_cli.io import manifest as manifest_module
+
+    writes = []
+    real = manifest_module.write_atomic
+    monkeypatch.setattr(manifest_module, "write_atomic",
+                        lambda path, data: (writes.append(path.name), real(path, data)))
+    out = tmp_path / "out"
+    assert pbf("run", scene_file, "--out", out, "--quiet").exit_code == 0
+    assert writes == [MANIFEST, MANIFEST]  # not once per frame
+    assert not (out / "manifest.journal").exists()  # compacted
+    assert frames_listed(out) == list(range(LAST + 1))
+
+
+def test_journal_lines_are_merged_and_a_torn_line_is_ignored(tmp_path):
+    m = Manifest(tmp_path, {"first_frame": 0, "last_frame": 9, "jobs": []})
+    m.write()
+    before = (tmp_path / MANIFEST).stat()
+    for f in range(5):
+        m.append_frame({"frame": f, "file": f"frame_{f:04d}.ply", "sha256": "0" * 64})
+    m.append_frame({"frame": 2, "file": "frame_0002.ply", "sha256": "1" * 64})  # re-created
+    assert (tmp_path / MANIFEST).stat().st_mtime_ns == before.st_mtime_ns
+    with open(tmp_path / "manifest.journal", "ab") as f:
+        f.write(b'{"frame": 5, "file": "fra')  # a kill mid-append
+    data = Manifest.load(tmp_path / MANIFEST)
+    assert [e["frame"] for e in data["frames"]] == [0, 1, 2, 3, 4]
+    assert data["frames"][2]["sha256"] == "1" * 64
+    m.write()
+    assert not (tmp_path / "manifest.journal").exists()
+    assert [e["frame"] for e in json.loads((tmp_path / MANIFEST).read_text())["frames"]] == \
+           [0, 1, 2, 3, 4]
+
+
+# --------------------------------------------------------------------------- checkpoints, renames
+
+
+def test_rerunning_an_earlier_range_keeps_the_checkpoints_it_writes(tmp_path, scene_file,
+                                                                   reference):
+    from pbf_cli.io.checkpoint import list_checkpoints
+
+    out = copy_of(reference, tmp_path)
+    assert [f for f, _ in list_checkpoints(out)] == [LAST, LAST - EVERY]
+    for f in range(5, 9):
+        (out / f"frame_{f:04d}.ply").unlink()
+    r = pbf("run", scene_file, "--out", out, "--frames", "0:8", "--resume", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert [f for f, _ in list_checkpoints(out)] == [12, 8, 4]  # 4 and 8 are this run's newest
+    for f in range(5, 9):
+        (out / f"frame_{f:04d}.ply").unlink()
+    r = pbf("run", scene_file, "--out", out, "--resume", "--log-format", "json", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stderr.splitlines()[0])["resumed_from"] == 4
+    assert same_frames(out, reference) == []
+
+
+def test_renamed_scene_still_resumes(tmp_path, reference):
+    out = copy_of(reference, tmp_path)
+    renamed = write_scene(tmp_path / "renamed.toml", TINY_2D, **{
+        **CHEAP, "scene.name": "shot_042_v3", "scene.frames": LAST + 2})
+    r = pbf("run", renamed, "--out", out, "--resume", "--log-format", "json", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stderr.splitlines()[0])["resumed_from"] == LAST
+    assert frames_listed(out) == list(range(LAST + 3))
+    changed = write_scene(tmp_path / "changed.toml", TINY_2D, **{**CHEAP, "solver.iterations": 3})
+    assert pbf("run", changed, "--out", out, "--resume").exit_code == 2  # physics still guarded

@@ -6,6 +6,7 @@ particle displacement, with the frames read back with trimesh.
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 
 from .manifest import MANIFEST, Manifest, sha256_file
 from .ply import read_ply
+from ..scene import MAX_FRAMES
 
 FRAME_FILE = re.compile(r"^frame_(\d+)\.ply$")
 
@@ -63,13 +65,44 @@ def load_manifest(target: str | Path) -> tuple[Path, dict[str, Any]]:
         raise VerifyError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
         raise VerifyError(f"{path}: not a pbf manifest (no frames list)")
+    for key in ("first_frame", "last_frame"):
+        if key in data and not _frame_number(data[key]):
+            raise VerifyError(f"{path}: {key} is {_brief(data[key])}, expected a frame number "
+                              f"0..{MAX_FRAMES}")
+    if data.get("first_frame", 0) > data.get("last_frame", MAX_FRAMES):
+        raise VerifyError(f"{path}: first_frame {data['first_frame']} is after last_frame "
+                          f"{data['last_frame']}")
     for k, e in enumerate(data["frames"]):
         if not (isinstance(e, dict) and isinstance(e.get("frame"), int)
                 and isinstance(e.get("file"), str) and isinstance(e.get("sha256"), str)):
             raise VerifyError(f"{path}: frames[{k}] lacks a frame number, file or sha256")
+        if not _frame_number(e["frame"]):
+            raise VerifyError(f"{path}: frames[{k}] has frame {_brief(e['frame'])}, expected "
+                              f"0..{MAX_FRAMES}")
         if Path(e["file"]).name != e["file"]:
             raise VerifyError(f"{path}: frames[{k}] names {e['file']!r}, expected a bare file name")
     return path.parent, data
+
+
+def _frame_number(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= MAX_FRAMES
+
+
+def _brief(v: Any) -> str:
+    text = json.dumps(v) if not isinstance(v, int) or abs(v) < 10**18 else f"a {len(str(v))}-digit number"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _gaps(first: int, last: int, present: Iterable[int]) -> list[tuple[int, int]]:
+    """Runs of frame numbers in first..last that are not present, without listing every one."""
+    out, expect = [], first
+    for n in sorted(p for p in set(present) if first <= p <= last):
+        if n > expect:
+            out.append((expect, n - 1))
+        expect = n + 1
+    if expect <= last:
+        out.append((expect, last))
+    return out
 
 
 def _runs(numbers: Iterable[int]) -> list[tuple[int, int]]:
@@ -119,10 +152,9 @@ def verify_dir(target: str | Path) -> Report:
 
     # Gaps: the folder is meant to hold first_frame..last_frame (an interrupted run is incomplete).
     if listed or "last_frame" in data:
-        first = int(data.get("first_frame", min(listed, default=0)))
-        last = int(data.get("last_frame", max(listed, default=first)))
-        gaps = [n for n in range(first, last + 1) if n not in listed]
-        for a, b in _runs(gaps):
+        first = data.get("first_frame", min(listed, default=0))
+        last = data.get("last_frame", max(listed, default=first))
+        for a, b in _gaps(first, last, listed):
             report.bad(a, f"{_frames_label(a, b)}: missing from the manifest (run incomplete? "
                           f"continue it with pbf run --resume)")
 
