@@ -355,7 +355,7 @@ class Job:
 
             def write(index: int, state: dict, stats: dict) -> None:
                 with stop.critical():  # a second signal waits: no frame renamed but unlisted
-                    listed = index in manifest.frame_numbers()
+                    listed = manifest.has_frame(index)
                     try:
                         name, sha = exporter.write(index, state)
                     except OSError as e:

@@ -64,6 +64,7 @@ class Manifest:
         self.journal = Path(directory) / JOURNAL
         self.data: dict[str, Any] = {**header, "frames": sorted(frames or [],
                                                                 key=lambda e: e["frame"])}
+        self._listed = {e["frame"] for e in self.data["frames"]}
 
     @classmethod
     def load(cls, path: str | Path) -> dict[str, Any]:
@@ -80,11 +81,21 @@ class Manifest:
         return data
 
     def add_frame(self, entry: dict[str, Any]) -> None:
-        """Insert a frame's entry in frame order; a re-created frame replaces its old entry."""
-        frames = [e for e in self.data["frames"] if e["frame"] != entry["frame"]]
-        frames.append(entry)
-        frames.sort(key=lambda e: e["frame"])
-        self.data["frames"] = frames
+        """Insert a frame's entry in frame order; a re-created frame replaces its old entry.
+        Constant time for the usual case, the next frame after the last one."""
+        frames, f = self.data["frames"], entry["frame"]
+        if frames and frames[-1]["frame"] == f:
+            frames[-1] = entry
+        elif not frames or frames[-1]["frame"] < f:
+            frames.append(entry)
+        else:
+            frames = [e for e in frames if e["frame"] != f] + [entry]
+            frames.sort(key=lambda e: e["frame"])
+            self.data["frames"] = frames
+        self._listed.add(f)
+
+    def has_frame(self, frame: int) -> bool:
+        return frame in self._listed
 
     def append_frame(self, entry: dict[str, Any]) -> None:
         """add_frame, made durable by one appended journal line (constant cost per frame). On
