@@ -340,3 +340,13 @@ class _progress:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+def _farm() -> None:
+    from .farm.commands import status, submit, sweep
+
+    for command in (submit, sweep, status):
+        main.add_command(command)
+
+
+_farm()
