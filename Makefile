@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench validate clean
+.PHONY: run test slurm-test bench validate clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,7 +16,12 @@ run: $(STAMP)
 	$(BIN)/pbf run configs/paper_3d.toml --out frames/ --overwrite
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -rs
+
+# The real-Slurm tests alone: tests/slurm_cluster.py starts munged, slurmctld and one slurmd
+# (needs root and `apt-get install slurm-wlm munge`; skipped, saying why, where they are missing).
+slurm-test: $(STAMP)
+	PATH="$$PATH:/usr/sbin:/sbin" $(BIN)/python -m pytest -q -rs tests/test_farm_slurm.py
 
 bench: $(STAMP)
 	$(BIN)/pbf bench

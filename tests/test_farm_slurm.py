@@ -114,3 +114,13 @@ def test_failing_chunk_stops_the_chunks_after_it(tmp_path, slurm_env):
            f"blew up" in lines[1]
     assert lines[2].endswith("chunk 2: frames 3..4 (Slurm job %s): not run" % ids[1])
     assert lines[3].endswith("not run")
+
+
+def test_sbatch_refusing_a_job_is_one_line_exit_2(tmp_path, slurm_env):
+    a = write_scene(tmp_path / "a.toml", TINY_2D, **{**CHEAP, "scene.frames": 12})
+    r = pbf("submit", a, "--out-root", tmp_path / "farm", "--chunk", "4",
+            "--partition", "no_such_partition")
+    lines = r.stderr.strip().splitlines()
+    assert r.exit_code == 2 and len(lines) == 1 and "sbatch refused the job" in lines[0], r.stderr
+    assert "partition" in lines[0].lower()
+    assert not (tmp_path / "farm").exists()  # nothing left behind
