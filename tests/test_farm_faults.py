@@ -320,24 +320,41 @@ def test_json_log_stays_json_when_taichi_raises(tmp_path, monkeypatch, scene_fil
 
 
 def test_sigterm_twice_leaves_no_unlisted_frame_and_no_running_job(tmp_path):
-    long = write_scene(tmp_path / "long.toml", TINY_2D, **{**CHEAP, "scene.frames": 150})
-    ref = tmp_path / "ref"
-    assert pbf("run", long, "--out", ref, "--quiet").exit_code == 0
+    # 20 substeps: ~0.05 s a frame, so the second signal lands while the first is being handled
+    # (the frame in progress being finished). Two signals sent back to back would be merged
+    # into one by the kernel and by Python.
+    slow = write_scene(tmp_path / "slow.toml", TINY_2D, **{**CHEAP, "scene.frames": 14,
+                                                          "solver.substeps": 20})
     out = tmp_path / "out"
-    proc = spawn("run", long, "--out", out, "--quiet", "--log-format", "json")
-    wait_for(out / "frame_0010.ply", proc)
+    proc = spawn("run", slow, "--out", out, "--quiet", "--log-format", "json")
+    wait_for(out / "frame_0004.ply", proc)
     proc.send_signal(signal.SIGTERM)
-    rc, _, err = stop(proc, signal.SIGTERM)  # the second one, at once
+    time.sleep(0.02)
+    rc, _, err = stop(proc, signal.SIGTERM)  # the second one
     assert rc == 143, err
     assert "Traceback" not in err and json.loads(err.strip().splitlines()[-1])["event"] == "error"
     m = Manifest.load(out / MANIFEST)
     assert m["jobs"][-1]["status"] == "interrupted"
     on_disk = sorted(int(p.stem.split("_")[1]) for p in out.glob("frame_*.ply"))
-    assert on_disk == frames_listed(out) and 10 <= on_disk[-1] < 150  # no unlisted frame
+    assert on_disk == frames_listed(out) and 4 <= on_disk[-1] < 14  # no unlisted frame
     assert pbf("verify", out).exit_code == 1  # incomplete, every listed frame intact
-    r = pbf("run", long, "--out", out, "--resume", "--quiet")
+    r = pbf("run", slow, "--out", out, "--resume", "--quiet")
     assert r.exit_code == 0, r.output
+    ref = tmp_path / "ref"
+    assert pbf("run", slow, "--out", ref, "--quiet").exit_code == 0
     assert same_frames(out, ref) == []
+
+
+def test_second_signal_inside_a_critical_section_waits():
+    from pbf_cli.job import JobInterrupted, _StopSignals
+
+    stop = _StopSignals()
+    with stop.critical():  # a frame being renamed and journalled
+        stop._handle(signal.SIGTERM, None)
+        stop._handle(signal.SIGTERM, None)  # does not raise here
+    assert stop.requested()  # the job stops at the next frame boundary
+    with pytest.raises(JobInterrupted, match="interrupted twice"):
+        stop._handle(signal.SIGTERM, None)  # outside: abandons the frame in progress
 
 
 # --------------------------------------------------------------------------- durability
