@@ -6,6 +6,8 @@ from a slurm.conf generated in a temporary folder, everything on localhost.
 
 `python tests/slurm_cluster.py` starts one, prints its `sinfo`, runs a one-line job through it
 and stops it (a smoke test; `make slurm-test` runs the Slurm tests, which use this).
+`python tests/slurm_cluster.py -- COMMAND...` runs COMMAND with SLURM_CONF pointing at the
+cluster (sbatch, squeue and pbf submit use it), then stops the cluster.
 Needs root (slurmd runs jobs as their submitting user) and the Debian packages slurm-wlm and
 munge; `available()` says why not where they are missing.
 """
@@ -212,6 +214,10 @@ if __name__ == "__main__":
     why = available()
     if why:
         sys.exit(f"cannot start a Slurm cluster here: {why}")
+    if "--" in sys.argv:
+        command = sys.argv[sys.argv.index("--") + 1:]
+        with SlurmCluster() as c:
+            sys.exit(subprocess.run(command, env=c.env).returncode)
     with SlurmCluster() as c:
         print(c.run("sinfo").stdout, end="")
         jid = c.run("sbatch", "--parsable", f"--output={c.root}/hello.out", "--wrap",
