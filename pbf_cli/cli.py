@@ -23,10 +23,11 @@ class RunFailed(click.ClickException):
 
 
 def _load(path: str):
+    from .bundled import resolve_scene
     from .scene import SceneError, load_scene
 
     try:
-        return load_scene(path)
+        return load_scene(resolve_scene(path))
     except SceneError as e:
         raise BadInput(str(e)) from None
 
@@ -60,7 +61,11 @@ def main() -> None:
                    "density, ETA; checkpoints; errors) for farm log parsers.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress and no closing line.")
 @click.option("--verbose", "-v", is_flag=True, help="Show Taichi's banner and logs on stderr.")
-def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet, verbose):
+@click.option("--preview-every", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Also draw every Nth frame as DIR/preview/frame_NNNN.png as it is written "
+                   "(listed in the manifest; needs the 'plot' extra).")
+def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet, verbose,
+        preview_every):
     """Simulate SCENE and write one PLY point cloud per frame into --out.
 
     Exit codes: 0 ok (or nothing left to do), 1 runtime failure (blow-up, disk full, unwritable
@@ -71,7 +76,8 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
 
     log = JsonLog(frames=not quiet) if log_format == "json" else None
     try:
-        _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose)
+        _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
+             preview_every)
     except click.ClickException as e:
         if log is None:
             raise
@@ -86,7 +92,8 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
         click.get_current_context().exit(1)
 
 
-def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose):
+def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
+         preview_every=None):
     from .job import (Job, JobInterrupted, OutputError, OutputUnwritable, check_capacity,
                       frame_range)
     from .joblog import text_event
@@ -101,10 +108,14 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
             raise BadInput(f"--frames: {e}") from None
         sc = sc.with_frames(last)
     emit = log.event if log is not None else (None if quiet else text_event)
+    from .look.commands import frame_outputs
+
+    after_write = frame_outputs(sc, out, preview_every)
     try:
         layout, _ = check_capacity(sc)
+        warnings = _preflight(sc, layout)
         job = Job(sc, out, layout, first=first, overwrite=overwrite, resume=resume,
-                  on_event=emit).open()
+                  on_event=emit, after_write=after_write).open()
     except OutputUnwritable as e:
         raise RunFailed(str(e)) from None
     except (SceneError, OutputError) as e:
@@ -114,6 +125,9 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
             if not quiet:
                 click.echo(f"nothing to do: {out} already holds frames {job.first}..{job.last}")
             return
+        for w in warnings:  # first on stderr, once the job is sure to run
+            if emit is not None:
+                emit({"event": "warning", "message": w})
         _start_backend(arch, threads, verbose)
 
         from .runner import SimulationError
@@ -135,6 +149,16 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
         rate = result.substeps / result.wall_seconds if result.wall_seconds > 0 else float("inf")
         click.echo(f"wrote {result.frames_written} frames of {result.particles} particles to "
                    f"{out} in {result.wall_seconds:.2f} s ({rate:.1f} substeps/s)")
+
+
+def _preflight(sc, layout) -> list[str]:
+    """`pbf validate`'s checks: a scene it would refuse is bad input; returns its warnings."""
+    from .summary import preflight
+
+    warnings, refusal = preflight(sc, layout)
+    if refusal is not None:
+        raise BadInput(refusal)
+    return warnings
 
 
 class Interrupted(click.ClickException):
@@ -207,11 +231,16 @@ def validate(scene):
         layout, memory = check_capacity(sc)
     except SceneError as e:
         raise BadInput(str(e)) from None
+    from .summary import preflight
+
     lines, warnings = describe(sc, layout, memory)
     for line in lines:
         click.echo(line)
     for w in warnings:
         click.echo(f"warning: {w}", err=True)
+    refusal = preflight(sc, layout)[1]
+    if refusal is not None:
+        raise BadInput(f"pbf run would refuse this scene: {refusal}")
 
 
 @main.command("validate-physics")
@@ -236,9 +265,11 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
     dambreak: Martin & Moyce (1952), a column of width a and height 2a released in a tank; the
     front Z = x/a against T = t sqrt(2g/a), with and without a release-time offset.
 
-    tank: a block filling a tank's width settles for 1 s; its height must stay within 1 % and
-    its interior mean compression within 0.5 % (printed only, nothing written).
+    tank: a block 20 particles deep filling a tank's width settles for 1 s in the default
+    solver mode (no [solver] keys); its height must stay within 1 % and its interior mean
+    compression within 0.5 % (printed only, nothing written). --dim 3 for the 3D tank.
     """
+    from .scene import DEFAULT_DENSITY_ERROR
     from .validation import (DamBreakSetup, TankSetup, run_dambreak, run_tank, summary_lines,
                              tank_lines, write_outputs)
 
@@ -248,7 +279,9 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
     if case == "tank":
         _start_backend("cpu", threads, False)
         for n in resolutions or (20,):
-            r = run_tank(TankSetup(dim=dim, resolution=n, max_density_error=max_density_error))
+            # The option's default is the scene default: then the tank has no [solver] keys.
+            target = None if max_density_error == DEFAULT_DENSITY_ERROR else max_density_error
+            r = run_tank(TankSetup(dim=dim, resolution=n, max_density_error=target))
             for line in tank_lines(r):
                 click.echo(line)
         return
@@ -270,8 +303,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="bench_out",
               show_default=True, help="Folder for scenes.csv, bench.csv and pareto.png.")
 @click.option("--scene", "scenes", multiple=True, type=click.Path(dir_okay=False),
-              help="Scene to time (repeatable) [default: configs/dam_break_3d.toml and "
-                   "configs/paper_2d.toml].")
+              help="Scene file or bundled scene name to time (repeatable) [default: "
+                   "dam_break_3d and paper_2d].")
 @click.option("--substeps", type=click.IntRange(min=1), default=100, show_default=True,
               help="Substeps timed per scene, after a warm-up frame (100 = 0.2 s of "
                    "dam_break_3d: its block falls 5 cm before it lands).")
@@ -332,7 +365,7 @@ class _progress:
             return
         s = r.stats
         click.echo(f"frame {r.frame}/{r.last_frame}  t={r.time:.3f} s  {r.wall_seconds:.2f} s  "
-                   f"substeps {r.substeps}  cfl {s['cfl']:.2f}  iterations {r.iterations:.1f}  "
+                   f"substeps {r.substeps}{' (redone)' if s.get('attempts', 1) > 1 else ''}  cfl {s['cfl']:.2f}  iterations {r.iterations:.1f}  "
                    f"error {s['solver_error']:.2e}  rho/rho0 mean "
                    f"{s['mean_density_ratio']:.4f} max {s['max_density_ratio']:.4f}", err=True)
 
@@ -342,11 +375,10 @@ class _progress:
             self.bar = None
 
 
-def _farm() -> None:
-    from .farm.commands import status, submit, sweep
+from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
+from .look.commands import plot, preview, surface  # noqa: E402
+from .probe import probe  # noqa: E402 - commands in their own modules
+from .farm.commands import status, submit, sweep  # noqa: E402
 
-    for command in (submit, sweep, status):
-        main.add_command(command)
-
-
-_farm()
+for _command in (scenes, preview, plot, surface, probe, submit, sweep, status):
+    main.add_command(_command)

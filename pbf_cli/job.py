@@ -118,6 +118,10 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
                                             "use a smaller spacing or larger blocks")
     need = estimate_memory(scene.dim, layout.particles, layout.spacing, scene.solver.kernel_ratio,
                            scene.domain.size, scene.solver.vorticity is not None)
+    if scene.obstacles:
+        from .geometry import obstacle_memory
+
+        need += obstacle_memory(scene, layout.spacing, scene.solver.kernel_ratio * layout.spacing)
     have = machine_memory()
     if need > 0.8 * have:
         raise SceneError(scene.source, key, f"{layout.particles} particles need about "
@@ -149,8 +153,8 @@ def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
 
 
 def _is_ours(name: str) -> bool:
-    return ((name.startswith("frame_") and name.endswith(".ply"))
-            or name in (MANIFEST, JOURNAL, "checkpoint"))
+    return (name.endswith(".ply") and name.startswith(("frame_", "surface_"))) \
+        or name in (MANIFEST, JOURNAL, "checkpoint", "preview", "obstacles")
 
 
 def clear_output(out: Path) -> None:
@@ -216,7 +220,10 @@ class Job:
 
     def __init__(self, scene: Scene, out: Path, layout: Layout, first: int = 0,
                  last: int | None = None, overwrite: bool = False, resume: bool = False,
-                 on_event: Callable[[dict], None] | None = None):
+                 on_event: Callable[[dict], None] | None = None,
+                 after_write: Callable[[dict, dict], dict] | None = None):
+        """after_write(entry, manifest header) runs after each frame file is written and
+        returns more keys for its manifest entry (previews, surfaces written beside it)."""
         if overwrite and resume:
             raise OutputError("--overwrite and --resume exclude each other: --overwrite starts "
                               "again, --resume continues")
@@ -227,6 +234,7 @@ class Job:
             raise OutputError(f"--frames: expected 0 <= A <= B, got {self.first}:{self.last}")
         self.overwrite, self.resume = overwrite, resume
         self.on_event = on_event or (lambda e: None)
+        self.after_write = after_write
         self.lock = OutputLock(self.out)
         self.plan: ResumePlan | None = None
         self._created = False
@@ -325,7 +333,7 @@ class Job:
     def run(self, progress: Callable | None = None) -> JobResult:
         """Simulate and write (Taichi initialised). Raises WriteFailed, JobInterrupted,
         SimulationError; whatever is on disk stays consistent."""
-        from .runner import Simulation
+        from .runner import Simulation, SimulationError
 
         plan, scene, out = self.plan, self.scene, self.out
         assert plan is not None, "Job.open() first"
@@ -339,11 +347,14 @@ class Job:
             if plan.clear:
                 clear_output(out)
             _remove_temporaries(out)
+            obstacles = self._write_obstacles()
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
-                           "particles": sim.n,
+                           "particles": sim.n, "mode": scene.solver.mode(),
                            "resumed_from": plan.start.frame if plan.start else None})
             manifest = self._manifest(sim, digest)
+            if obstacles:
+                manifest.data["obstacles"] = obstacles
             with stop.critical():
                 self._write_manifest(manifest)
             exporter = PlyExporter(out, scene.dim, scene.output.attributes,
@@ -365,6 +376,19 @@ class Job:
                     entry = {"frame": index, "file": name,
                              "time": round(index * sim.frame_dt, 12), "sha256": sha,
                              "wall_seconds": round(now - frame_start[0], 6), **stats}
+                    if obstacles:
+                        from .io.obstacles import frame_translations
+
+                        moved = frame_translations(scene, index * sim.frame_dt)
+                        if moved:
+                            entry["obstacle_translation"] = moved
+                    if self.after_write is not None:
+                        try:
+                            entry.update(self.after_write(entry, manifest.data))
+                        except OSError as e:
+                            raise WriteFailed(e.errno, f"frame {index}: {e.strerror or e}") \
+                                from None
+                        now = time.perf_counter()  # the next frame's time starts after them
                     try:
                         manifest.append_frame(entry)
                     except OSError as e:
@@ -406,6 +430,8 @@ class Job:
             except BaseException as e:  # blow-up, write failure, second signal: say so, re-raise
                 if manifest.data["jobs"][-1]["status"] == "running":
                     self._finish(manifest, stop, e)
+                if isinstance(e, SimulationError):  # frames written so far stay valid and listed
+                    self.on_event({"event": "failed", "frame": sim.frame, "message": str(e)})
                 raise
             if interrupted:
                 self.on_event({"event": "interrupted", "signal": signal.Signals(stop.signum).name,
@@ -446,6 +472,7 @@ class Job:
             "last_frame": max([plan.last, *frames]),
             "complete": False,
             "checkpoint_every": scene.output.checkpoint_every,
+            "solver_mode": scene.solver.mode(),
             "jobs": jobs,
         }, kept)
 
@@ -476,6 +503,16 @@ class Job:
         except WriteFailed:
             if error is None:
                 raise
+
+    def _write_obstacles(self) -> list[dict]:
+        if not self.scene.obstacles:
+            return []
+        from .io.obstacles import write_obstacles
+
+        try:
+            return write_obstacles(self.out, self.scene)
+        except OSError as e:
+            raise WriteFailed(e.errno, f"cannot write the obstacles: {e.strerror or e}") from None
 
     def _write_manifest(self, manifest: Manifest) -> None:
         try:

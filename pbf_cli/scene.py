@@ -54,8 +54,59 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Shape:
+    """A solid or a fluid shape: exactly one of box, sphere (3D) / circle (2D), polygon (2D),
+    mesh (3D, a closed triangle mesh file), then scale, rotate, translate in that order."""
+
+    kind: str  # "box", "sphere", "circle", "polygon" or "mesh"
+    box_min: tuple[float, ...] = ()  # box [m]
+    box_max: tuple[float, ...] = ()
+    centre: tuple[float, ...] = ()  # sphere / circle [m]
+    radius: float = 0.0  # sphere / circle [m]
+    polygon: tuple[tuple[float, float], ...] = ()  # vertices [m], either winding
+    mesh: str = ""  # the mesh file as written, relative to the scene file
+    mesh_sha256: str = ""  # of the file's bytes: a changed mesh changes the scene's identity
+    mesh_path: str = ""  # resolved path (not part of the scene's identity)
+    scale: tuple[float, ...] = ()  # per axis, > 0
+    rotate: tuple[float, ...] = ()  # degrees about x, y, z in that order (2D: about z)
+    translate: tuple[float, ...] = ()  # [m]; an obstacle with keyframes moves from keyframe 0
+
+
+@dataclass(frozen=True)
 class Block(Box):
     velocity: tuple[float, ...] = ()  # initial velocity [m/s]; empty = at rest
+    shape: Shape | None = None  # None: the box min..max; else min/max are the shape's bounds
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A solid the fluid cannot enter; it may translate along keyframes (linear between)."""
+
+    name: str
+    shape: Shape
+    keyframes: tuple[tuple[float, tuple[float, ...]], ...] = ()  # ((t s, translation m), ...)
+    repeat: bool = False  # loop the keyframe schedule
+
+    @property
+    def moving(self) -> bool:
+        return len({k[1] for k in self.keyframes}) > 1
+
+    def translation(self, t: float) -> tuple[float, ...]:
+        """The translation [m] at time t [s] (the shape's own translate when not keyframed)."""
+        keys = self.keyframes
+        if not keys:
+            return self.shape.translate
+        t0, t_end = keys[0][0], keys[-1][0]
+        if self.repeat and t_end > t0 and t > t_end:
+            t = t0 + math.fmod(t - t0, t_end - t0)
+        if t <= t0:
+            return keys[0][1]
+        if t >= t_end:
+            return keys[-1][1]
+        i = next(k for k in range(1, len(keys)) if keys[k][0] >= t)
+        (ta, xa), (tb, xb) = keys[i - 1], keys[i]
+        f = (t - ta) / (tb - ta)
+        return tuple(a + (b - a) * f for a, b in zip(xa, xb))
 
 
 @dataclass(frozen=True)
@@ -101,24 +152,46 @@ class WallFriction:
     c_f: float = 0.005  # skin-friction coefficient, dimensionless
 
 
+# The default contract: a scene that sets none of solver.iterations, max_density_error and cfl is
+# simulated to this mean compression, with substeps chosen by this CFL number (README, "Modes").
+DEFAULT_DENSITY_ERROR = 0.001
+DEFAULT_CFL = 0.4
+
+
 @dataclass(frozen=True)
 class Solver:
     substeps: int = 4  # per frame (the minimum when cfl is set)
-    iterations: int = 4  # constraint iterations per substep (fixed-count mode)
+    iterations: int = 4  # constraint iterations per substep (fixed mode only)
     gravity: tuple[float, ...] = ()  # [m/s^2]; empty = -9.81 along y
     kernel: str = "cubic"  # "cubic" (one kernel for W and grad W) or "poly6_spiky" (the paper's)
     kernel_ratio: float = 2.0  # kernel radius h / particle spacing
     relaxation: float = 1.0  # epsilon / (rest sum_k |grad C|^2), eq. 11; > 0 keeps Jacobi stable
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
-    max_density_error: float | None = None  # mean compression target; None = fixed iterations
+    # Mean compression target; None = fixed iterations (only when `iterations` is given alone).
+    max_density_error: float | None = DEFAULT_DENSITY_ERROR
     min_iterations: int = 2
     max_iterations: int = 50
-    cfl: float | None = None  # max speed * dt / spacing; None = fixed substeps
-    max_substeps: int = 64
+    cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
+    max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
+    guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/guard.py)
     tensile: Tensile | None = None
     viscosity: Viscosity | None = None
     vorticity: Vorticity | None = None
     wall_friction: WallFriction | None = None  # free-slip walls when absent
+
+    @property
+    def error_target(self) -> bool:
+        return self.max_density_error is not None
+
+    def mode(self) -> str:
+        """One line for `pbf validate`, the run's log and the manifest."""
+        steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
+                 if self.cfl is not None else f"{self.substeps} substeps per frame")
+        if self.error_target:
+            return (f"error target {100 * self.max_density_error:g} % mean compression "
+                    f"({self.min_iterations}..{self.max_iterations} iterations), {steps}")
+        return f"fixed, {self.substeps} substeps x {self.iterations} iterations" + (
+            f" (CFL {self.cfl:g} up to {self.max_substeps} substeps)" if self.cfl is not None else "")
 
 
 @dataclass(frozen=True)
@@ -146,9 +219,20 @@ class Pusher:
 
 
 @dataclass(frozen=True)
+class Surface:
+    """A surface mesh per frame by splashsurf (the `surface` extra); lengths in particle radii
+    (half the spacing), as splashsurf takes them."""
+
+    smoothing_length: float = 2.0  # SPH smoothing length; its support, 2x this, is our kernel's
+    cube_size: float = 0.75  # marching-cubes cell edge
+    iso: float = 0.6  # iso value of the interpolated fluid fraction (1 inside the bulk)
+
+
+@dataclass(frozen=True)
 class Output:
     attributes: tuple[str, ...] = ("velocity", "density")
     checkpoint_every: int = 10  # frames between checkpoints; 0 = never
+    surface: Surface | None = None  # surface_NNNN.ply beside each frame; None = none
 
 
 @dataclass(frozen=True)
@@ -159,6 +243,7 @@ class Scene:
     solver: Solver
     pusher: Pusher | None
     output: Output
+    obstacles: tuple[Obstacle, ...] = ()
     source: str = dataclasses.field(default="<scene>", compare=False)
 
     @property
@@ -171,6 +256,17 @@ class Scene:
         d.pop("source")
         if d["solver"]["wall_friction"] is None:
             del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
+        if d["output"]["surface"] is None:
+            del d["output"]["surface"]
+        for block in d["fluid"]["blocks"]:  # likewise a plain box block, and no obstacle
+            if block["shape"] is None:
+                del block["shape"]
+            else:
+                del block["shape"]["mesh_path"]
+        if not d["obstacles"]:
+            del d["obstacles"]
+        for o in d.get("obstacles", ()):
+            del o["shape"]["mesh_path"]  # the mesh's SHA-256 is its identity, not where it is
         return d
 
     def physics_hash(self) -> str:
@@ -360,7 +456,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
         raise SceneError(src, "", f"TOML syntax error: {e}") from None
     root = _Table(src, "", data)
     # A misspelt table is reported as such, not as the missing table it was meant to be.
-    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output"]
+    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle"]
     for name in data:
         if name not in root.known:
             raise root.error(name, "unknown key (check the spelling); known tables: "
@@ -385,7 +481,10 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     domain = _box(t, dim)
     t.done()
 
+    from .scene_shapes import parse_obstacles
+
     fluid = _fluid(root, src, dim, domain)
+    obstacles = parse_obstacles(root, src, dim, domain)
     solver = _solver(root, src, dim)
     pusher = _pusher(root, dim, domain, fluid)
 
@@ -400,10 +499,24 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     if len(set(attrs)) != len(attrs):
         raise t.error("attributes", "lists an attribute twice")
     output = Output(attributes=tuple(attrs), checkpoint_every=t.int("checkpoint_every", 10, lo=0,
-                                                                          hi=MAX_FRAMES))
+                                                                          hi=MAX_FRAMES),
+                    surface=_surface(t, dim))
     t.done()
     root.done()
-    return Scene(info, domain, fluid, solver, pusher, output, source=src)
+    return Scene(info, domain, fluid, solver, pusher, output, obstacles, source=src)
+
+
+def _surface(t: _Table, dim: int) -> Surface | None:
+    s = t.table("surface")
+    if s is None:
+        return None
+    if dim != 3:
+        raise t.error("surface", "surfaces are 3D; a 2D scene cannot have one (remove the key)")
+    surface = Surface(smoothing_length=s.float("smoothing_length", 2.0, lo=1.0, hi=8.0),
+                      cube_size=s.float("cube_size", 0.75, lo=0.25, hi=4.0),
+                      iso=s.float("iso", 0.6, lo=0.0, lo_open=True, hi=2.0))
+    s.done()
+    return surface
 
 
 def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
@@ -426,10 +539,15 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
     blocks = []
     for i, raw in enumerate(raw_blocks):
         bt = _Table(src, f"fluid.block[{i}]", raw)
-        b = _box(bt, dim, block=True)
+        from .scene_shapes import BLOCK_SHAPES, parse_shaped_block
+
+        if isinstance(raw, dict) and any(k in raw for k in BLOCK_SHAPES[dim]):
+            b = parse_shaped_block(bt, src, dim, domain)
+        else:
+            b = _box(bt, dim, block=True)
         bt.done()
         for a in range(dim):
-            if b.min[a] < domain.min[a] or b.max[a] > domain.max[a]:
+            if b.shape is None and (b.min[a] < domain.min[a] or b.max[a] > domain.max[a]):
                 raise bt.error("min" if b.min[a] < domain.min[a] else "max",
                                f"block lies outside the domain on axis {'xyz'[a]} "
                                f"(block {b.min[a]}..{b.max[a]}, domain "
@@ -441,6 +559,9 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
 
 def _solver(root: _Table, src: str, dim: int) -> Solver:
     t = root.table("solver") or _Table(src, "solver", {})
+    # Fixed counts only for those who ask: `iterations` without an error target. Otherwise the
+    # error target and CFL stepping are on, at the defaults unless the scene sets them.
+    fixed = t.has("iterations") and not t.has("max_density_error")
     kw: dict[str, Any] = dict(
         substeps=t.int("substeps", 4, lo=1, hi=100_000),
         iterations=t.int("iterations", 4, lo=1, hi=10_000),
@@ -449,11 +570,13 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         kernel_ratio=t.float("kernel_ratio", 2.0, lo=1.2, hi=4.0),
         relaxation=t.float("relaxation", 1.0, lo=0.0, lo_open=True, hi=1e6),
         boundary_jitter=t.float("boundary_jitter", 0.001, lo=0.0, hi=0.1),
-        max_density_error=t.float("max_density_error", None, lo=0.0, lo_open=True, hi=1.0),
+        max_density_error=t.float("max_density_error", None if fixed else DEFAULT_DENSITY_ERROR,
+                                  lo=0.0, lo_open=True, hi=1.0),
         min_iterations=t.int("min_iterations", 2, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
-        cfl=t.float("cfl", None, lo=0.0, lo_open=True, hi=10.0),
-        max_substeps=t.int("max_substeps", 64, lo=1, hi=100_000),
+        cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
+        max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
+        guard=t.bool("guard", True),
     )
     if kw["min_iterations"] > kw["max_iterations"]:
         raise t.error("min_iterations", f"expected <= solver.max_iterations "

@@ -25,7 +25,7 @@ from pbf_cli.io.ply import read_ply
 from tiny_scenes import PLAIN_2D, TINY_2D
 
 LAST, EVERY = 12, 4
-CHEAP = {"scene.frames": LAST, "output.checkpoint_every": EVERY, "solver.substeps": 2,
+CHEAP = {"scene.frames": LAST, "output.checkpoint_every": EVERY, "solver.substeps": 8,
          "solver.iterations": 2}
 
 
@@ -300,11 +300,11 @@ def test_json_log_stays_json_when_taichi_raises(tmp_path, monkeypatch, scene_fil
     calls = {"n": 0}
     advance = runner.Simulation.advance_frame
 
-    def failing(self, max_speed):
+    def failing(self, *args):
         calls["n"] += 1
         if calls["n"] == 3:
             raise ti.lang.exception.TaichiRuntimeError("[llvm_runtime] out of memory\ndetails")
-        return advance(self, max_speed)
+        return advance(self, *args)
 
     monkeypatch.setattr(runner.Simulation, "advance_frame", failing)
     r = pbf("run", scene_file, "--out", tmp_path / "out", "--log-format", "json")

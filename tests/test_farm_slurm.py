@@ -21,7 +21,7 @@ from tiny_scenes import TINY_2D
 WHY = available()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"no Slurm here: {WHY}")
 
-CHEAP = {"output.checkpoint_every": 4, "solver.substeps": 2, "solver.iterations": 2}
+CHEAP = {"output.checkpoint_every": 4, "solver.substeps": 8, "solver.iterations": 2}
 
 
 @pytest.fixture(scope="module")
