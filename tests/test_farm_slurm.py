@@ -82,7 +82,13 @@ def test_requeued_chunk_resumes_and_frames_stay_identical(tmp_path, slurm_env):
     slurm_env.run("scontrol", "requeue", second)  # what preemption does: SIGTERM, back in queue
     while slurm_env.job(second)["JobState"] != "PENDING":
         time.sleep(0.1)
-    slurm_env.run("scontrol", "update", f"JobId={second}", "StartTime=now")  # skip the delay
+    # Slurm holds a requeued job back ~2 minutes; skip that, but only once the node has cleaned
+    # up and a second has passed: slurmd refuses a launch credential from the same second as
+    # the kill's revocation ("Job credential revoked").
+    while slurm_env.run("sinfo", "-h", "-o", "%T").stdout.strip() != "idle":
+        time.sleep(0.1)
+    time.sleep(2)
+    slurm_env.run("scontrol", "update", f"JobId={second}", "StartTime=now")
     states = slurm_env.wait_jobs_gone(job_ids([scene]))
     assert set(states.values()) == {"COMPLETED"}, states
     assert slurm_env.job(second)["Restarts"] == "1"
