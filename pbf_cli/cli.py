@@ -83,6 +83,13 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
             raise
         log.event({"event": "error", "exit_code": e.exit_code, "message": e.format_message()})
         click.get_current_context().exit(e.exit_code)
+    except Exception as e:  # noqa: BLE001 - Taichi or a bug: still one JSON object per line
+        if log is None:
+            raise
+        first = (str(e).strip().splitlines() or [""])[0]
+        log.event({"event": "error", "exit_code": 1,
+                   "message": f"internal error ({type(e).__name__}): {first}"})
+        click.get_current_context().exit(1)
 
 
 def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
@@ -371,6 +378,7 @@ class _progress:
 from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
 from .look.commands import plot, preview, surface  # noqa: E402
 from .probe import probe  # noqa: E402 - commands in their own modules
+from .farm.commands import status, submit, sweep  # noqa: E402
 
-for _command in (scenes, preview, plot, surface, probe):
+for _command in (scenes, preview, plot, surface, probe, submit, sweep, status):
     main.add_command(_command)

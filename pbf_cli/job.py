@@ -6,6 +6,7 @@ half-written output.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import re
@@ -21,10 +22,10 @@ from typing import Callable
 from . import __version__
 from .io.checkpoint import CHECKPOINT_DIR, Checkpoint, find_checkpoint, save_checkpoint
 from .io.lock import LockHeld, OutputLock
-from .io.manifest import MANIFEST, Manifest
+from .io.manifest import JOURNAL, MANIFEST, Manifest
 from .io.ply import PlyExporter, frame_name
 from .layout import MAX_PARTICLES, Layout, plan_layout
-from .scene import Scene, SceneError
+from .scene import MAX_FRAMES, Scene, SceneError
 from .solver.model import estimate_memory
 
 
@@ -56,11 +57,50 @@ class JobInterrupted(RuntimeError):
         super().__init__(f"{msg}; continue with the same command and --resume")
 
 
-def machine_memory() -> int:
+def machine_memory(cgroup_root: Path = Path("/sys/fs/cgroup"),
+                   proc_cgroup: Path = Path("/proc/self/cgroup")) -> int:
+    """The memory this process may use: the machine's, or less where a cgroup limits it (Slurm's
+    --mem, Docker's --memory), read from cgroup v2 memory.max or v1 memory.limit_in_bytes of
+    this process's cgroup and every cgroup above it."""
     try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
-        return 8 * 2**30
+        total = 8 * 2**30
+    limit = cgroup_memory_limit(cgroup_root, proc_cgroup)
+    return min(total, limit) if limit else total
+
+
+def cgroup_memory_limit(cgroup_root: Path, proc_cgroup: Path) -> int | None:
+    """The tightest memory limit on this process's cgroups [bytes], None if there is none."""
+    try:
+        lines = Path(proc_cgroup).read_text().splitlines()
+    except OSError:
+        lines = []
+    places = []  # (folder, limit file name)
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        rel = parts[2].strip().lstrip("/")
+        if parts[0] == "0" and parts[1] == "":
+            places.append((Path(cgroup_root) / rel, "memory.max"))
+        elif "memory" in parts[1].split(","):
+            places.append((Path(cgroup_root) / "memory" / rel, "memory.limit_in_bytes"))
+    if not places:  # no /proc: the root of a namespaced cgroup view, as in a container
+        places = [(Path(cgroup_root), "memory.max"),
+                  (Path(cgroup_root) / "memory", "memory.limit_in_bytes")]
+    limits = []
+    for folder, name in places:
+        for d in (folder, *folder.parents):
+            if d == Path(cgroup_root).parent:
+                break
+            try:
+                text = (d / name).read_text().strip()
+            except OSError:
+                continue
+            if text.isdigit() and int(text) < 2**60:  # "max", or v1's "unlimited" 2^63 - page
+                limits.append(int(text))
+    return min(limits) if limits else None
 
 
 def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, int]:
@@ -86,7 +126,7 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
     if need > 0.8 * have:
         raise SceneError(scene.source, key, f"{layout.particles} particles need about "
                          f"{need / 2**30:.1f} GiB, more than this machine's "
-                         f"{have / 2**30:.1f} GiB allows")
+                         f"{have / 2**30:.1f} GiB (or its memory limit) allows")
     return layout, need
 
 
@@ -114,7 +154,7 @@ def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
 
 def _is_ours(name: str) -> bool:
     return (name.endswith(".ply") and name.startswith(("frame_", "surface_"))) \
-        or name in (MANIFEST, "checkpoint", "preview", "obstacles")
+        or name in (MANIFEST, JOURNAL, "checkpoint", "preview", "obstacles")
 
 
 def clear_output(out: Path) -> None:
@@ -141,12 +181,20 @@ def frame_range(spec: str, scene_frames: int) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d*)\s*(:?)\s*(\d*)\s*", spec)
     if not m or not (m.group(1) or m.group(3)) or (not m.group(2) and not m.group(1)):
         raise ValueError(f"expected N or A:B (frame numbers), got {spec!r}")
+    digits = max(len(m.group(1).lstrip("0")), len(m.group(3).lstrip("0")))
+    if digits > len(str(MAX_FRAMES)):  # before int(): a 5000-digit number is no frame either
+        raise ValueError(f"expected frame numbers <= {MAX_FRAMES} (the scene's frame limit), "
+                         f"got a {digits}-digit number")
     if not m.group(2):
-        return 0, int(m.group(1))
-    first = int(m.group(1)) if m.group(1) else 0
-    last = int(m.group(3)) if m.group(3) else scene_frames
+        first, last = 0, int(m.group(1))
+    else:
+        first = int(m.group(1)) if m.group(1) else 0
+        last = int(m.group(3)) if m.group(3) else scene_frames
     if first > last:
         raise ValueError(f"expected A <= B in A:B, got {first}:{last}")
+    if last > MAX_FRAMES:
+        raise ValueError(f"expected frame numbers <= {MAX_FRAMES} (the scene's frame limit), "
+                         f"got {last}")
     return first, last
 
 
@@ -214,7 +262,7 @@ class Job:
             if self.lock.took_over:
                 o = self.lock.took_over
                 self.on_event({"event": "lock_taken_over", "pid": o.get("pid"),
-                               "host": o.get("host")})
+                               "host": o.get("host"), "job_id": o.get("job_id")})
             self.plan = self._plan()
         except BaseException:
             self.close()
@@ -266,10 +314,9 @@ class Job:
                                   f"resume, pass --overwrite to start again")
         kept = [e for e in entries if (self.out / e["file"]).is_file()]
         present = {e["frame"] for e in kept}
-        missing = [f for f in range(first, last + 1) if f not in present]
-        if not missing:
+        gap = next((f for f in range(first, last + 1) if f not in present), None)
+        if gap is None:
             return ResumePlan(first, last, None, last + 1, kept, previous, finished=True)
-        gap = missing[0]
         warn = (lambda msg: self.on_event({"event": "warning", "message": msg}))
         ckpt, foreign = find_checkpoint(self.out, digest, at_most=gap, warn=warn)
         if ckpt is None and foreign and previous is None:
@@ -278,8 +325,8 @@ class Job:
             raise OutputError(f"--out {self.out}: checkpoint {ckpt.path.name} holds "
                               f"{ckpt.state['positions'].shape[0]} particles, the scene "
                               f"{self.layout.particles}")
-        # Frames before the gap are listed and on disk (the manifest is rewritten after each
-        # frame's atomic rename), so they stand; every frame from the gap on is re-created.
+        # Frames before the gap are listed and on disk (each frame's entry is journalled after
+        # its atomic rename), so they stand; every frame from the gap on is re-created.
         return ResumePlan(first, last, ckpt, gap, kept, previous)
 
     # ------------------------------------------------------------------ the run
@@ -308,7 +355,8 @@ class Job:
             manifest = self._manifest(sim, digest)
             if obstacles:
                 manifest.data["obstacles"] = obstacles
-            self._write_manifest(manifest)
+            with stop.critical():
+                self._write_manifest(manifest)
             exporter = PlyExporter(out, scene.dim, scene.output.attributes,
                                    scene.fluid.rest_density)
             totals = {"frames": 0, "substeps": 0, "checkpoints": 0}
@@ -317,34 +365,37 @@ class Job:
             frame_start = [time.perf_counter()]
 
             def write(index: int, state: dict, stats: dict) -> None:
-                listed = index in manifest.frame_numbers()
-                try:
-                    name, sha = exporter.write(index, state)
-                except OSError as e:
-                    raise WriteFailed(e.errno, f"cannot write {frame_name(index)}: "
-                                               f"{e.strerror or e}") from None
-                now = time.perf_counter()
-                entry = {"frame": index, "file": name, "time": round(index * sim.frame_dt, 12),
-                         "sha256": sha, "wall_seconds": round(now - frame_start[0], 6), **stats}
-                if obstacles:
-                    from .io.obstacles import frame_translations
-
-                    moved = frame_translations(scene, index * sim.frame_dt)
-                    if moved:
-                        entry["obstacle_translation"] = moved
-                if self.after_write is not None:
+                with stop.critical():  # a second signal waits: no frame renamed but unlisted
+                    listed = manifest.has_frame(index)
                     try:
-                        entry.update(self.after_write(entry, manifest.data))
+                        name, sha = exporter.write(index, state)
                     except OSError as e:
-                        raise WriteFailed(e.errno, f"frame {index}: {e.strerror or e}") from None
-                    now = time.perf_counter()  # the next frame's time starts after them
-                manifest.add_frame(entry)
-                try:
-                    self._write_manifest(manifest)
-                except WriteFailed:
-                    if not listed:  # keep the folder exactly as the manifest on disk lists it
-                        (out / name).unlink(missing_ok=True)
-                    raise
+                        raise WriteFailed(e.errno, f"cannot write {frame_name(index)}: "
+                                                   f"{e.strerror or e}") from None
+                    now = time.perf_counter()
+                    entry = {"frame": index, "file": name,
+                             "time": round(index * sim.frame_dt, 12), "sha256": sha,
+                             "wall_seconds": round(now - frame_start[0], 6), **stats}
+                    if obstacles:
+                        from .io.obstacles import frame_translations
+
+                        moved = frame_translations(scene, index * sim.frame_dt)
+                        if moved:
+                            entry["obstacle_translation"] = moved
+                    if self.after_write is not None:
+                        try:
+                            entry.update(self.after_write(entry, manifest.data))
+                        except OSError as e:
+                            raise WriteFailed(e.errno, f"frame {index}: {e.strerror or e}") \
+                                from None
+                        now = time.perf_counter()  # the next frame's time starts after them
+                    try:
+                        manifest.append_frame(entry)
+                    except OSError as e:
+                        if not listed:  # keep the folder exactly as the manifest on disk lists it
+                            (out / name).unlink(missing_ok=True)
+                        raise WriteFailed(e.errno, f"cannot write {MANIFEST}: "
+                                                   f"{e.strerror or e}") from None
                 frame_start[0] = now
                 totals["frames"] += 1
                 totals["substeps"] += stats["substeps"]
@@ -352,7 +403,8 @@ class Job:
             def checkpoint() -> None:
                 c0 = time.perf_counter()
                 try:
-                    path = save_checkpoint(out, sim.snapshot(), digest, __version__)
+                    with stop.critical():
+                        path = save_checkpoint(out, sim.snapshot(), digest, __version__)
                 except OSError as e:
                     raise WriteFailed(e.errno, f"cannot write checkpoint for frame {sim.frame}: "
                                                f"{e.strerror or e}") from None
@@ -370,23 +422,17 @@ class Job:
 
             try:
                 sim.run(plan.last, write, after_frame, plan.write_from, stop.requested)
-            except SimulationError as e:  # frames written so far stay valid and listed
-                job = manifest.data["jobs"][-1]
-                job.update(status="failed", exit_code=1, error=str(e),
-                           last_written=max(manifest.frame_numbers(), default=None))
-                self._write_manifest(manifest)
-                self.on_event({"event": "failed", "frame": sim.frame, "message": str(e)})
+                with stop.critical():
+                    interrupted = stop.signum is not None and sim.frame < plan.last
+                    if every and last_checkpoint[0] != sim.frame:
+                        checkpoint()  # at the end (chunks continue from it) or on a signal
+                    self._finish(manifest, stop, None, interrupted)
+            except BaseException as e:  # blow-up, write failure, second signal: say so, re-raise
+                if manifest.data["jobs"][-1]["status"] == "running":
+                    self._finish(manifest, stop, e)
+                if isinstance(e, SimulationError):  # frames written so far stay valid and listed
+                    self.on_event({"event": "failed", "frame": sim.frame, "message": str(e)})
                 raise
-            interrupted = stop.signum is not None and sim.frame < plan.last
-            if every and last_checkpoint[0] != sim.frame:
-                checkpoint()  # at the end (chunks and longer runs continue from it) or on a signal
-            job = manifest.data["jobs"][-1]
-            job["status"] = "interrupted" if interrupted else "done"
-            job["last_written"] = max(manifest.frame_numbers(), default=None)
-            listed = set(manifest.frame_numbers())
-            manifest.data["complete"] = all(f in listed for f in range(
-                manifest.data["first_frame"], manifest.data["last_frame"] + 1))
-            self._write_manifest(manifest)
             if interrupted:
                 self.on_event({"event": "interrupted", "signal": signal.Signals(stop.signum).name,
                                "frame": sim.frame,
@@ -429,6 +475,34 @@ class Job:
             "solver_mode": scene.solver.mode(),
             "jobs": jobs,
         }, kept)
+
+    def _finish(self, manifest: Manifest, stop: "_StopSignals", error: BaseException | None,
+                interrupted: bool = False) -> None:
+        """The job's closing record (status, last frame, completeness), manifest compacted. After
+        an error it is best effort: the journal already lists every frame on disk."""
+        with stop.critical():  # no abandoning half way through the closing record
+            self._close_record(manifest, error, interrupted)
+
+    def _close_record(self, manifest: Manifest, error: BaseException | None,
+                      interrupted: bool) -> None:
+        job = manifest.data["jobs"][-1]
+        if error is None:
+            job["status"] = "interrupted" if interrupted else "done"
+        elif isinstance(error, JobInterrupted):
+            job["status"] = "interrupted"
+        else:
+            job["status"] = "failed"
+            job["exit_code"] = 1
+            job["error"] = str(error).splitlines()[0] if str(error) else type(error).__name__
+        job["last_written"] = max(manifest.frame_numbers(), default=None)
+        listed = set(manifest.frame_numbers())
+        manifest.data["complete"] = all(f in listed for f in range(
+            manifest.data["first_frame"], manifest.data["last_frame"] + 1))
+        try:
+            self._write_manifest(manifest)
+        except WriteFailed:
+            if error is None:
+                raise
 
     def _write_obstacles(self) -> list[dict]:
         if not self.scene.obstacles:
@@ -489,13 +563,16 @@ def _cpu_name() -> str:
 
 class _StopSignals:
     """SIGTERM / SIGINT set a flag the frame loop reads between frames; a second one abandons
-    the frame in progress at once (every file is written atomically, so nothing is torn)."""
+    the frame in progress at once, unless it arrives inside a critical section (a frame being
+    renamed and journalled, a checkpoint, the closing manifest): then it only stops the job at
+    the next frame boundary, which the first signal does anyway."""
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
     def __init__(self):
         self.signum: int | None = None
         self._old: dict = {}
+        self._critical = 0
 
     def __enter__(self) -> "_StopSignals":
         if threading.current_thread() is threading.main_thread():
@@ -507,7 +584,16 @@ class _StopSignals:
         if self.signum is None:
             self.signum = signum
             return
-        raise JobInterrupted(signum, -1, None, abandoned=True)
+        if self._critical == 0:
+            raise JobInterrupted(signum, -1, None, abandoned=True)
+
+    @contextlib.contextmanager
+    def critical(self):
+        self._critical += 1
+        try:
+            yield
+        finally:
+            self._critical -= 1
 
     def requested(self) -> bool:
         return self.signum is not None

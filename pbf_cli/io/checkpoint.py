@@ -3,14 +3,14 @@
 A checkpoint holds the particle arrays in the solver's *internal* order (it re-sorts particles by
 cell every substep, and that order decides the neighbour order and hence the float summation
 order), together with the particle ids, the substep counter the boundary jitter hashes, the frame,
-the simulated time, the walls (pusher state), the error-target mode's substep floor and the
-scene's physics hash. Restoring those exactly
+the simulated time, the walls (pusher state), the error-target mode's substep floor, the origin
+of the solver's local coordinates (positions are stored local, exactly as the solver holds them)
+and the scene's physics hash. Restoring those exactly
 makes a resumed run continue bit for bit. NumPy `.npz` only, read with allow_pickle=False.
 """
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 import zipfile
@@ -24,7 +24,7 @@ from .ply import write_atomic
 
 CHECKPOINT_DIR = "checkpoint"
 FORMAT = 1
-KEEP = 2  # the newest checkpoints kept; older ones are deleted after a successful write
+KEEP = 2  # checkpoints kept at or before the one just written; older ones are deleted
 _NAME = re.compile(r"^frame_(\d{6,})\.npz$")
 ARRAYS = ("positions", "velocities", "ids", "density_ratio")
 SCALARS = ("format", "frame", "time", "tick", "particles", "dimension")
@@ -61,7 +61,10 @@ def list_checkpoints(out: Path) -> list[tuple[int, Path]]:
 
 
 def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_version: str) -> Path:
-    """Write one checkpoint atomically (temporary name, fsync, rename); keep the newest KEEP."""
+    """Write one checkpoint atomically (temporary name, fsync, rename). Pruning goes by the
+    simulation time of the run in progress: of the checkpoints at or before this frame the newest
+    KEEP stay; later ones (a longer run's, being re-run over an earlier range) are not touched,
+    they are pruned once this run passes them."""
     d = Path(out) / CHECKPOINT_DIR
     d.mkdir(exist_ok=True)
     frame = int(state["frame"])
@@ -79,6 +82,7 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
         "dimension": np.int64(dim),
         "walls_min": np.asarray(state["walls_min"], dtype=np.float64),
         "walls_max": np.asarray(state["walls_max"], dtype=np.float64),
+        "origin": np.asarray(state.get("origin", (0.0,) * dim), dtype=np.float64),
         "positions": np.ascontiguousarray(state["positions"], dtype=np.float32),
         "velocities": np.ascontiguousarray(state["velocities"], dtype=np.float32),
         "ids": np.ascontiguousarray(state["ids"], dtype=np.int32),
@@ -86,8 +90,8 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
     }
     path = d / checkpoint_name(frame)
     write_atomic(path, lambda f: np.savez(f, **arrays))
-    _fsync_dir(d)
-    for _, old in list_checkpoints(out)[KEEP:]:
+    behind = [p for f, p in list_checkpoints(out) if f <= frame]
+    for old in behind[KEEP:]:
         old.unlink(missing_ok=True)
     return path
 
@@ -119,7 +123,8 @@ def load_checkpoint(path: Path) -> Checkpoint:
                  neighbour_capacity=int(data.get("neighbour_capacity", 0)),
                  substep_floor=int(data.get("substep_floor", 0)),
                  walls_min=tuple(float(x) for x in data["walls_min"]),
-                 walls_max=tuple(float(x) for x in data["walls_max"]))
+                 walls_max=tuple(float(x) for x in data["walls_max"]),
+                 origin=tuple(float(x) for x in data.get("origin", np.zeros(dim))))
     return Checkpoint(Path(path), state["frame"], state["time"], str(data["scene_sha256"]), state)
 
 
@@ -146,16 +151,3 @@ def find_checkpoint(out: Path, scene_sha256: str, at_most: int | None = None,
             continue
         return ckpt, foreign
     return None, foreign
-
-
-def _fsync_dir(d: Path) -> None:
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
