@@ -50,6 +50,55 @@ class BackendError(RuntimeError):
     """The requested backend is not available on this machine."""
 
 
+VK_DEVICE_TYPE_CPU = 4  # VkPhysicalDeviceType: a software rasteriser such as Mesa's llvmpipe
+
+
+def vulkan_devices() -> list[tuple[str, int]] | None:
+    """(name, VkPhysicalDeviceType) of every Vulkan device, asked of the Vulkan loader itself;
+    None without a loader. Debian's mesa-vulkan-drivers (which Blender pulls in) offer lavapipe,
+    a CPU device, on machines with no GPU at all: Taichi would take it for one."""
+    import ctypes as c
+
+    try:
+        lib = c.CDLL("libvulkan.so.1")
+    except OSError:
+        return None
+
+    class AppInfo(c.Structure):
+        _fields_ = [("sType", c.c_int), ("pNext", c.c_void_p), ("pApplicationName", c.c_char_p),
+                    ("applicationVersion", c.c_uint32), ("pEngineName", c.c_char_p),
+                    ("engineVersion", c.c_uint32), ("apiVersion", c.c_uint32)]
+
+    class InstanceInfo(c.Structure):
+        _fields_ = [("sType", c.c_int), ("pNext", c.c_void_p), ("flags", c.c_uint32),
+                    ("pApplicationInfo", c.POINTER(AppInfo)), ("enabledLayerCount", c.c_uint32),
+                    ("ppEnabledLayerNames", c.c_void_p), ("enabledExtensionCount", c.c_uint32),
+                    ("ppEnabledExtensionNames", c.c_void_p)]
+
+    app = AppInfo(0, None, b"pbf", 0, b"pbf", 0, 1 << 22)  # VK_API_VERSION_1_0
+    info = InstanceInfo(1, None, 0, c.pointer(app), 0, None, 0, None)
+    instance = c.c_void_p()
+    with silenced_descriptors():
+        if lib.vkCreateInstance(c.byref(info), None, c.byref(instance)) != 0:
+            return []
+        try:
+            count = c.c_uint32(0)
+            lib.vkEnumeratePhysicalDevices(instance, c.byref(count), None)
+            handles = (c.c_void_p * count.value)()
+            lib.vkEnumeratePhysicalDevices(instance, c.byref(count), handles)
+            found = []
+            for handle in handles[:count.value]:
+                props = c.create_string_buffer(4096)  # VkPhysicalDeviceProperties is ~830 bytes
+                lib.vkGetPhysicalDeviceProperties(c.c_void_p(handle), props)
+                # apiVersion, driverVersion, vendorID, deviceID (uint32 each), deviceType, name
+                kind = int.from_bytes(props.raw[16:20], "little")
+                found.append((props.raw[20:276].split(b"\0", 1)[0].decode(errors="replace"),
+                              kind))
+        finally:
+            lib.vkDestroyInstance(instance, None)
+    return found
+
+
 def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False) -> str:
     """Initialise Taichi; returns the backend's name. Its banner goes to stderr only if verbose."""
     if not verbose:
@@ -67,14 +116,22 @@ def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = F
                       log_level=ti.INFO if verbose else ti.ERROR)
         if threads:
             kwargs["cpu_max_num_threads"] = int(threads)
-        # Not ti.gpu: it also probes OpenGL/GLES, which segfaults on a headless machine.
-        gpus = [ti.cuda, ti.metal, ti.vulkan]
+        # Not ti.gpu: it also probes OpenGL/GLES, which segfaults on a headless machine. Vulkan
+        # only where it has a real GPU, not just a software device.
+        gpus = [ti.cuda, ti.metal]
+        software = []
+        if arch == "gpu":
+            devices = vulkan_devices() or []
+            software = [name for name, kind in devices if kind == VK_DEVICE_TYPE_CPU]
+            if len(software) < len(devices):
+                gpus.append(ti.vulkan)
         if not verbose:
             ti.set_logging_level(ti.ERROR)  # the probes' "libcuda.so not found" warnings
         ti.init(arch=gpus if arch == "gpu" else ti.cpu, **kwargs)
         chosen = ti.lang.impl.current_cfg().arch
     name = str(chosen).split(".")[-1]
     if arch == "gpu" and chosen in (ti.x64, ti.arm64):
-        raise BackendError("--arch gpu: no GPU backend (CUDA, Vulkan, Metal) is available on "
-                           "this machine; use --arch cpu")
+        only = f" (Vulkan offers only the software device {software[0]})" if software else ""
+        raise BackendError(f"--arch gpu: no GPU backend (CUDA, Vulkan, Metal) is available on "
+                           f"this machine{only}; use --arch cpu")
     return name
