@@ -225,3 +225,20 @@ def test_the_3d_hydrostatic_tank_validates(taichi_cpu):
     assert abs(r.height_ratio - 1.0) <= v.HEIGHT_TOLERANCE
     assert r.interior_compression <= v.INTERIOR_COMPRESSION_TARGET
     assert "3D" in v.tank_lines(r)[0] and "error target" in v.tank_lines(r)[0]
+
+
+def test_the_substep_floor_travels_with_the_checkpoint(taichi_cpu, tmp_path):
+    # A resumed run must take the same substeps as the run it continues: after the controller
+    # halved a floor of 64 to 32, starting again from the scene's 4 and doubling would stop at
+    # the first count that meets the target, which need not be 32.
+    from pbf_cli.io.checkpoint import load_checkpoint, save_checkpoint
+    from pbf_cli.runner import Simulation
+
+    scene = parse_scene(tank_toml("2d", frames=2), "tank")
+    sim = Simulation(scene)
+    sim.advance_frame()
+    sim.substep_floor = 48
+    path = save_checkpoint(tmp_path, sim.snapshot(), scene.physics_hash(), "test")
+    again = Simulation(scene)
+    again.restore(load_checkpoint(path).state)
+    assert again.substep_floor == 48 and again.frame == 1
