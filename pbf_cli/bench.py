@@ -1,7 +1,10 @@
 """`pbf bench`: speed against error.
 
-Two sections, both printed as tables and written as CSV into the output folder:
+Three sections, all printed as tables and written as CSV into the output folder:
 
+- headline: wall seconds per simulated second of dam_break_3d from 0 to 1 s at the error target
+  0.1 % mean compression with CFL 0.4 stepping (at least 4 substeps per frame: dt <= 5 ms), with
+  the substeps and iterations used and the mean and max compression over the frames (issue 12).
 - scenes: the bundled benchmark scenes (configs/dam_break_3d.toml, configs/paper_2d.toml) for a
   fixed number of substeps after one warm-up frame (which compiles the kernels): ms per substep,
   particle-iterations per second, mean and max compression at the end.
@@ -29,6 +32,63 @@ from .bundled import resolve_scene
 from .validation import RELEASE_OFFSET_T, DamBreakSetup, run_dambreak
 
 DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes)
+HEADLINE_SCENE = "dam_break_3d"
+# The headline row's settings laid over the scene (benchmarks/sim_second.py uses the same).
+HEADLINE = {"max_density_error": 0.001, "cfl": 0.4, "substeps": 4, "max_substeps": 256}
+
+
+# --------------------------------------------------------------------------- the headline
+
+
+def headline_scene(path: str | Path, **overrides):
+    """The scene with the headline settings (and `overrides`) in its solver; no guard: measure."""
+    from .scene import load_scene
+
+    scene = load_scene(path)
+    return replace(scene, solver=replace(scene.solver, guard=False, **{**HEADLINE, **overrides}))
+
+
+def bench_headline(path: str | Path, seconds: float = 1.0,
+                   echo: Callable[[str], None] | None = None, **overrides) -> dict:
+    """Wall time per simulated second from 0 to `seconds`, leaving out the first frame (it
+    compiles the kernels), with what the error target and CFL stepping used."""
+    from .runner import Simulation
+
+    scene = headline_scene(path, **overrides)
+    sim = Simulation(scene)
+    frames = max(int(round(seconds * scene.scene.fps)), 2)
+    sim.advance_frame()
+    substeps, iterations, mean_c, max_c, wall = [], 0.0, [], [], 0.0
+    for _ in range(1, frames):
+        t0 = time.perf_counter()
+        step = sim.advance_frame()
+        state = sim.state()
+        wall += time.perf_counter() - t0
+        stats = sim.frame_stats(state, step)
+        substeps.append(step.substeps)
+        iterations += step.iterations * step.substeps
+        mean_c.append(stats["mean_compression"])
+        max_c.append(stats["max_compression"])
+        if echo is not None and (sim.frame % 10 == 0 or sim.frame == frames):
+            echo(f"  frame {sim.frame}/{frames}: {wall:.1f} s wall, {step.substeps} substeps, "
+                 f"{step.iterations:.2f} iterations per substep")
+    simulated = (frames - 1) * sim.frame_dt
+    return {
+        "scene": str(path),
+        "particles": sim.n,
+        "simulated_s": simulated,
+        "wall_s_per_simulated_s": wall / simulated,
+        "substeps_per_frame": float(np.mean(substeps)),
+        "iterations_per_substep": iterations / sum(substeps),
+        "mean_compression": float(np.mean(mean_c)),
+        "max_compression": float(np.max(max_c)),
+    }
+
+
+HEADLINE_COLUMNS = (("scene", "{}"), ("particles", "{:d}"), ("simulated_s", "{:.2f}"),
+                    ("wall_s_per_simulated_s", "{:.2f}"), ("substeps_per_frame", "{:.1f}"),
+                    ("iterations_per_substep", "{:.2f}"), ("mean_compression", "{:.3%}"),
+                    ("max_compression", "{:.2%}"))
 
 
 # --------------------------------------------------------------------------- the scenes
@@ -216,10 +276,20 @@ def plot_pareto(rows: list[dict], path: Path) -> Path | None:
 
 
 def run_bench(out: Path, scenes: list[str] | None, substeps: int, configs: list[BenchConfig] | None,
-              echo: Callable[[str], None] = print) -> dict[str, list[dict]]:
+              echo: Callable[[str], None] = print, headline: str | None = None,
+              headline_seconds: float = 1.0) -> dict[str, list[dict]]:
     """Runs the sections asked for (None = skip), printing tables as they complete."""
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
+    if headline:
+        echo(f"headline: {headline} from 0 to {headline_seconds:g} s at mean compression 0.1 %, "
+             f"CFL 0.4, >= 4 substeps per frame")
+        rows = [bench_headline(Path(resolve_scene(headline)), headline_seconds, echo)]
+        rows[0]["scene"] = headline
+        for line in format_table(rows, HEADLINE_COLUMNS):
+            echo(line)
+        echo(f"wrote {write_csv(rows, out / 'headline.csv')}")
+        results["headline"] = rows
     if scenes:
         echo(f"scenes: {substeps} substeps each after a warm-up frame")
         rows = []

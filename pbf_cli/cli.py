@@ -302,6 +302,11 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
               help="Substeps timed per scene, after a warm-up frame (100 = 0.2 s of "
                    "dam_break_3d: its block falls 5 cm before it lands).")
 @click.option("--scenes/--no-scenes", "do_scenes", default=True, help="Time the scenes.")
+@click.option("--headline", default="dam_break_3d", show_default=True,
+              help="Scene of the headline row (wall s per simulated s at the 0.1 % error "
+                   "target, CFL 0.4); 'none' skips it.")
+@click.option("--headline-seconds", type=click.FloatRange(min=0.04), default=1.0,
+              show_default=True, help="Simulated seconds of the headline row.")
 @click.option("--sweep/--no-sweep", "do_sweep", default=True, help="Run the speed/error sweep.")
 @click.option("--dim", type=click.Choice(["2", "3"]), default="2", show_default=True,
               help="Dimension of the sweep's dam break.")
@@ -311,7 +316,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
               help="Comma-separated labels or knobs of the sweep to run, e.g. baseline,cfl=0.8.")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads.")
 @click.option("--arch", type=click.Choice(["cpu", "gpu"]), default="cpu", show_default=True)
-def bench(out, scenes, substeps, do_scenes, do_sweep, dim, resolution, only, threads, arch):
+def bench(out, scenes, substeps, do_scenes, headline, headline_seconds, do_sweep, dim, resolution,
+          only, threads, arch):
     """Speed against error: time the benchmark scenes and sweep the accuracy knobs."""
     from .bench import DEFAULT_SCENES, run_bench, select_configs, sweep_configs
     from .scene import SceneError
@@ -322,12 +328,13 @@ def bench(out, scenes, substeps, do_scenes, do_sweep, dim, resolution, only, thr
         configs = select_configs(sweep_configs(int(dim), resolution), only) if do_sweep else None
     except ValueError as e:
         raise BadInput(str(e)) from None
-    for path in scenes:
+    headline = None if headline == "none" else headline
+    for path in scenes + ((headline,) if headline else ()):
         _load(path)  # bad scene files fail before Taichi starts
     _start_backend(arch, threads, False)
     try:
         run_bench(out, list(scenes or DEFAULT_SCENES) if do_scenes else None, substeps, configs,
-                  click.echo)
+                  click.echo, headline, headline_seconds)
     except SceneError as e:
         raise BadInput(str(e)) from None
 

@@ -195,7 +195,7 @@ class Simulation:
             begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
             self._move_walls(t0 + elapsed, t0 + begun)
             used, error, ok = self.solver.step(dt, iterations, s.max_density_error,
-                                               s.min_iterations)
+                                               s.min_iterations, s.max_peak_error)
             total, taken, met = total + used, taken + 1, met and ok
             cfl = max(cfl, speed * dt / d)
             if not ok:

@@ -168,6 +168,8 @@ class Solver:
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
     # Mean compression target; None = fixed iterations (only when `iterations` is given alone).
     max_density_error: float | None = DEFAULT_DENSITY_ERROR
+    # The largest compression of any particle the error target also allows; None = mean only.
+    max_peak_error: float | None = None
     min_iterations: int = 2
     max_iterations: int = 50
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
@@ -557,6 +559,7 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         boundary_jitter=t.float("boundary_jitter", 0.001, lo=0.0, hi=0.1),
         max_density_error=t.float("max_density_error", None if fixed else DEFAULT_DENSITY_ERROR,
                                   lo=0.0, lo_open=True, hi=1.0),
+        max_peak_error=t.float("max_peak_error", None, lo=0.0, lo_open=True, hi=1.0),
         min_iterations=t.int("min_iterations", 2, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),

@@ -212,7 +212,8 @@ def test_bench_tiny(tmp_path, write_scene):
     out = tmp_path / "bench"
     result = CliRunner().invoke(main, ["bench", "--out", str(out), "--scene", str(scene),
                                        "--substeps", "4", "--resolution", "5",
-                                       "--only", "baseline"])
+                                       "--only", "baseline", "--headline", str(scene),
+                                       "--headline-seconds", "0.1"])
     assert result.exit_code == 0, result.output
     for word in ("ms_per_substep", "particle_iterations_per_s", "mean_compression",
                  "ms_per_simulated_s", "front_error"):
@@ -226,6 +227,11 @@ def test_bench_tiny(tmp_path, write_scene):
         rows = list(csv.DictReader(f))
     assert len(rows) == 1 and 0 < float(rows[0]["front_error"]) < 1
     assert (out / "pareto.png").exists()
+    with open(out / "headline.csv") as f:
+        (head,) = list(csv.DictReader(f))
+    assert float(head["wall_s_per_simulated_s"]) > 0 and float(head["simulated_s"]) > 0.05
+    assert float(head["substeps_per_frame"]) >= 4  # the headline's dt <= frame / 4
+    assert 0 <= float(head["mean_compression"]) <= float(head["max_compression"])
 
 
 def test_bench_rejects_unknown_config(tmp_path):

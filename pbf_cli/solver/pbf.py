@@ -88,6 +88,7 @@ class PBFSolver:
         self.lambdas = ti.field(ti.f32, n)
         self.density_ratio = ti.field(ti.f32, n)
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
+        self.compression_peak = ti.field(ti.f32, ())  # max is order-free too
         self.max_speed_sq = ti.field(ti.f32, ())
         if terms.vorticity_epsilon is not None:
             self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
@@ -139,14 +140,15 @@ class PBFSolver:
 
     # ------------------------------------------------------------------ the algorithm
     def step(self, dt: float, iterations: int, max_error: float | None = None,
-             min_iterations: int = 1) -> tuple[int, float, bool]:
+             min_iterations: int = 1, max_peak: float | None = None) -> tuple[int, float, bool]:
         """One substep of Algorithm 1. Returns (corrections applied, last mean compression or -1,
         whether the error target was met; always True without one).
 
         With an error target, each pass computes lambda and measures the mean compression; the
         loop stops once at least `min_iterations` corrections are applied and the error is met,
-        so the last lambda pass only measures and is not counted as an iteration. A loop that
-        runs out of `iterations` has not met the target."""
+        so the last lambda pass only measures and is not counted as an iteration. With
+        `max_peak`, the target also asks that no particle be compressed by more than that. A
+        loop that runs out of `iterations` has not met the target."""
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
@@ -156,7 +158,8 @@ class PBFSolver:
             if max_error is not None and used >= min_iterations:
                 # Reading the sum is a sync and a launch: only where it can end the loop.
                 error = self.compression_sum[None] * 1e-9 / self.n
-                if error <= max_error:
+                if error <= max_error and (max_peak is None
+                                           or self.compression_peak[None] <= max_peak):
                     met = True
                     break
             self.apply_position_deltas(nbrs, self.tick, it + 1)
@@ -318,6 +321,7 @@ class PBFSolver:
         density and gradient come from the boundary."""
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
+            self.compression_peak[None] = 0.0
         for i in range(self.n):
             density, grad_i = self.boundary.terms(self.predicted[i])
             self.wall_gradients[i] = grad_i
@@ -335,6 +339,7 @@ class PBFSolver:
             self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
             if ti.static(self.terms.track_error):
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
+                ti.atomic_max(self.compression_peak[None], constraint)
 
     @ti.func
     def pair_weight(self, i, j, w):
