@@ -170,6 +170,8 @@ class Solver:
     max_density_error: float | None = DEFAULT_DENSITY_ERROR
     # The largest compression of any particle the error target also allows; None = mean only.
     max_peak_error: float | None = None
+    # Chebyshev acceleration of the Jacobi iteration (Wang 2015), spectral radius; None = off.
+    chebyshev_rho: float | None = None
     min_iterations: int = 2
     max_iterations: int = 50
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
@@ -560,6 +562,7 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         max_density_error=t.float("max_density_error", None if fixed else DEFAULT_DENSITY_ERROR,
                                   lo=0.0, lo_open=True, hi=1.0),
         max_peak_error=t.float("max_peak_error", None, lo=0.0, lo_open=True, hi=1.0),
+        chebyshev_rho=t.float("chebyshev_rho", None, lo=0.0, lo_open=True, hi=0.999),
         min_iterations=t.int("min_iterations", 2, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),

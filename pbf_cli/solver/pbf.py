@@ -48,6 +48,7 @@ class Terms:
     vorticity_epsilon: float | None = None
     track_error: bool = False  # accumulate mean compression each iteration (error target)
     wall_friction: float | None = None  # skin-friction coefficient c_f of the walls
+    chebyshev_rho: float | None = None  # Chebyshev acceleration of the Jacobi loop (Wang 2015)
 
 
 @ti.data_oriented
@@ -90,6 +91,9 @@ class PBFSolver:
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
         self.compression_peak = ti.field(ti.f32, ())  # max is order-free too
         self.max_speed_sq = ti.field(ti.f32, ())
+        if terms.chebyshev_rho is not None:
+            self.iterate_now = ti.Vector.field(dim, ti.f32, n)  # x^k
+            self.iterate_before = ti.Vector.field(dim, ti.f32, n)  # x^(k-1)
         if terms.vorticity_epsilon is not None:
             self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
         self.grid = NeighbourGrid(dim, n, model.h, domain_min,
@@ -153,8 +157,19 @@ class PBFSolver:
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
         used, error, met = 0, -1.0, max_error is None
+        rho = self.terms.chebyshev_rho
+        if rho is not None:
+            self.chebyshev_start()
+            omega, k, last = 1.0, 0, math.inf
         for it in range(iterations):
             self.compute_lambdas(nbrs)
+            if rho is not None:
+                # The safeguard: an iteration that raised the mean compression restarts the
+                # schedule (the sum is order-free, so is the decision).
+                now = self.compression_sum[None] * 1e-9 / self.n
+                if now > last:
+                    k = 0
+                last = now
             if max_error is not None and used >= min_iterations:
                 # Reading the sum is a sync and a launch: only where it can end the loop.
                 error = self.compression_sum[None] * 1e-9 / self.n
@@ -163,6 +178,11 @@ class PBFSolver:
                     met = True
                     break
             self.apply_position_deltas(nbrs, self.tick, it + 1)
+            if rho is not None:
+                omega = 1.0 if k == 0 else (2.0 / (2.0 - rho * rho) if k == 1
+                                            else 4.0 / (4.0 - rho * rho * omega))
+                self.chebyshev_mix(omega, self.tick, it + 1)
+                k += 1
             used = it + 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -368,6 +388,23 @@ class PBFSolver:
             self.predicted[i] = self.boundary.project(self.predicted[i],
                                                       self.predicted[i] + self.deltas[i],
                                                       self.ids[i], tick, iteration, False)
+
+    @ti.kernel
+    def chebyshev_start(self):
+        for i in range(self.n):
+            self.iterate_now[i] = self.predicted[i]
+            self.iterate_before[i] = self.predicted[i]
+
+    @ti.kernel
+    def chebyshev_mix(self, omega: ti.f32, tick: ti.u32, iteration: ti.i32):
+        """x^(k+1) = omega (Jacobi(x^k) - x^(k-1)) + x^(k-1), put back inside the boundary."""
+        for i in range(self.n):
+            now, before = self.iterate_now[i], self.iterate_before[i]
+            x = omega * (self.predicted[i] - before) + before
+            x = self.boundary.project(now, x, self.ids[i], tick, iteration, False)
+            self.predicted[i] = x
+            self.iterate_before[i] = now
+            self.iterate_now[i] = x
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
