@@ -30,7 +30,7 @@ def main() -> None:
 
     scene = load_scene(args.scene)
     sim = Simulation(scene)
-    sim.advance_frame(0.0)
+    sim.advance_frame()
     s, grid = sim.solver, sim.solver.grid
     dt = sim.frame_dt / scene.solver.substeps
     iterations = scene.solver.iterations
