@@ -191,8 +191,12 @@ class Solver:
         steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
                  if self.cfl is not None else f"{self.substeps} substeps per frame")
         if self.error_target:
-            return (f"error target {100 * self.max_density_error:g} % mean compression "
-                    f"({self.min_iterations}..{self.max_iterations} iterations), {steps}")
+            peak = (f", max {100 * self.max_peak_error:g} %" if self.max_peak_error is not None
+                    else "")
+            cheb = (f", Chebyshev rho {self.chebyshev_rho:g}" if self.chebyshev_rho is not None
+                    else "")
+            return (f"error target {100 * self.max_density_error:g} % mean compression{peak} "
+                    f"({self.min_iterations}..{self.max_iterations} iterations{cheb}), {steps}")
         return f"fixed, {self.substeps} substeps x {self.iterations} iterations" + (
             f" (CFL {self.cfl:g} up to {self.max_substeps} substeps)" if self.cfl is not None else "")
 
@@ -569,6 +573,9 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),
     )
+    if kw["max_peak_error"] is not None and kw["max_density_error"] is None:
+        raise t.error("max_peak_error", "expected solver.max_density_error as well (the peak "
+                                        "bound is part of the error target; fixed mode has none)")
     if kw["min_iterations"] > kw["max_iterations"]:
         raise t.error("min_iterations", f"expected <= solver.max_iterations "
                                         f"({kw['max_iterations']}), got {kw['min_iterations']}")

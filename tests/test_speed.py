@@ -80,3 +80,11 @@ def test_the_keys_are_range_checked(key, value, expected):
     ok = parse_scene(textwrap.dedent(COLLAPSE_2D.format(
         solver="max_peak_error = 0.012\nchebyshev_rho = 0.9")), "<s>")
     assert ok.solver.max_peak_error == 0.012 and ok.solver.chebyshev_rho == 0.9
+
+
+def test_the_peak_bound_needs_an_error_target():
+    text = COLLAPSE_2D.format(solver="iterations = 4\nmax_peak_error = 0.01")
+    with pytest.raises(SceneError, match="max_peak_error.*max_density_error"):
+        parse_scene(textwrap.dedent(text), "<s>")
+    ok = parse_scene(textwrap.dedent(COLLAPSE_2D.format(solver="max_peak_error = 0.01")), "<s>")
+    assert "max 1 %" in ok.solver.mode()
