@@ -35,6 +35,8 @@ DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes
 HEADLINE_SCENE = "dam_break_3d"
 # The headline row's settings laid over the scene (benchmarks/sim_second.py uses the same).
 HEADLINE = {"max_density_error": 0.001, "cfl": 0.4, "substeps": 4, "max_substeps": 256}
+# The opt-in convergence levers of issue 12, timed beside the default as a second row.
+ACCELERATED = {"relaxation": 0.25, "chebyshev_rho": 0.9, "max_peak_error": 0.012}
 
 
 # --------------------------------------------------------------------------- the headline
@@ -75,6 +77,7 @@ def bench_headline(path: str | Path, seconds: float = 1.0,
     simulated = (frames - 1) * sim.frame_dt
     return {
         "scene": str(path),
+        "settings": ",".join(f"{k}={v:g}" for k, v in overrides.items()) or "default",
         "particles": sim.n,
         "simulated_s": simulated,
         "wall_s_per_simulated_s": wall / simulated,
@@ -85,7 +88,7 @@ def bench_headline(path: str | Path, seconds: float = 1.0,
     }
 
 
-HEADLINE_COLUMNS = (("scene", "{}"), ("particles", "{:d}"), ("simulated_s", "{:.2f}"),
+HEADLINE_COLUMNS = (("scene", "{}"), ("settings", "{}"), ("particles", "{:d}"), ("simulated_s", "{:.2f}"),
                     ("wall_s_per_simulated_s", "{:.2f}"), ("substeps_per_frame", "{:.1f}"),
                     ("iterations_per_substep", "{:.2f}"), ("mean_compression", "{:.3%}"),
                     ("max_compression", "{:.2%}"))
@@ -284,8 +287,10 @@ def run_bench(out: Path, scenes: list[str] | None, substeps: int, configs: list[
     if headline:
         echo(f"headline: {headline} from 0 to {headline_seconds:g} s at mean compression 0.1 %, "
              f"CFL 0.4, >= 4 substeps per frame")
-        rows = [bench_headline(Path(resolve_scene(headline)), headline_seconds, echo)]
-        rows[0]["scene"] = headline
+        rows = [bench_headline(Path(resolve_scene(headline)), headline_seconds, echo, **o)
+                for o in ({}, ACCELERATED)]
+        for r in rows:
+            r["scene"] = headline
         for line in format_table(rows, HEADLINE_COLUMNS):
             echo(line)
         echo(f"wrote {write_csv(rows, out / 'headline.csv')}")

@@ -228,10 +228,14 @@ def test_bench_tiny(tmp_path, write_scene):
     assert len(rows) == 1 and 0 < float(rows[0]["front_error"]) < 1
     assert (out / "pareto.png").exists()
     with open(out / "headline.csv") as f:
-        (head,) = list(csv.DictReader(f))
-    assert float(head["wall_s_per_simulated_s"]) > 0 and float(head["simulated_s"]) > 0.05
-    assert float(head["substeps_per_frame"]) >= 4  # the headline's dt <= frame / 4
-    assert 0 <= float(head["mean_compression"]) <= float(head["max_compression"])
+        heads = list(csv.DictReader(f))
+    assert [h["settings"] for h in heads] == [
+        "default", "relaxation=0.25,chebyshev_rho=0.9,max_peak_error=0.012"]
+    for head in heads:
+        assert float(head["wall_s_per_simulated_s"]) > 0 and float(head["simulated_s"]) > 0.05
+        assert float(head["substeps_per_frame"]) >= 4  # the headline's dt <= frame / 4
+        assert 0 <= float(head["mean_compression"]) <= float(head["max_compression"])
+    assert float(heads[1]["max_compression"]) <= 0.012 * (1 + 1e-4)
 
 
 def test_bench_rejects_unknown_config(tmp_path):
