@@ -36,7 +36,8 @@ HEADLINE_SCENE = "dam_break_3d"
 # The headline row's settings laid over the scene (benchmarks/sim_second.py uses the same).
 HEADLINE = {"max_density_error": 0.001, "cfl": 0.4, "substeps": 4, "max_substeps": 256}
 # The opt-in convergence levers of issue 12, timed beside the default as a second row.
-ACCELERATED = {"relaxation": 0.25, "chebyshev_rho": 0.9, "max_peak_error": 0.012}
+ACCELERATED = {"relaxation": 0.25, "chebyshev_rho": 0.9, "max_peak_error": 0.012,
+               "min_iterations": 1}
 
 
 # --------------------------------------------------------------------------- the headline

@@ -230,7 +230,7 @@ def test_bench_tiny(tmp_path, write_scene):
     with open(out / "headline.csv") as f:
         heads = list(csv.DictReader(f))
     assert [h["settings"] for h in heads] == [
-        "default", "relaxation=0.25,chebyshev_rho=0.9,max_peak_error=0.012"]
+        "default", "relaxation=0.25,chebyshev_rho=0.9,max_peak_error=0.012,min_iterations=1"]
     for head in heads:
         assert float(head["wall_s_per_simulated_s"]) > 0 and float(head["simulated_s"]) > 0.05
         assert float(head["substeps_per_frame"]) >= 4  # the headline's dt <= frame / 4
