@@ -294,7 +294,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 
 @main.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="bench_out",
-              show_default=True, help="Folder for scenes.csv, bench.csv and pareto.png.")
+              show_default=True,
+              help="Folder for headline.csv, scenes.csv, bench.csv and pareto.png.")
 @click.option("--scene", "scenes", multiple=True, type=click.Path(dir_okay=False),
               help="Scene file or bundled scene name to time (repeatable) [default: "
                    "dam_break_3d and paper_2d].")
