@@ -84,6 +84,7 @@ def terms_for(scene: Scene):
         vorticity_epsilon=s.vorticity.epsilon if s.vorticity else None,
         track_error=True,  # the last iteration's mean compression is reported in both modes
         wall_friction=s.wall_friction.c_f if s.wall_friction else None,
+        chebyshev_rho=s.chebyshev_rho,
     )
 
 
@@ -214,7 +215,7 @@ class Simulation:
             begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
             self._move_walls(t0 + elapsed, t0 + begun)
             used, error, ok = self.solver.step(dt, iterations, s.max_density_error,
-                                               s.min_iterations)
+                                               s.min_iterations, s.max_peak_error)
             total, taken, met = total + used, taken + 1, met and ok
             cfl = max(cfl, speed * dt / d)
             if not ok:

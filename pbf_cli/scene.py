@@ -176,6 +176,10 @@ class Solver:
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
     # Mean compression target; None = fixed iterations (only when `iterations` is given alone).
     max_density_error: float | None = DEFAULT_DENSITY_ERROR
+    # The largest compression of any particle the error target also allows; None = mean only.
+    max_peak_error: float | None = None
+    # Chebyshev acceleration of the Jacobi iteration (Wang 2015), spectral radius; None = off.
+    chebyshev_rho: float | None = None
     min_iterations: int = 2
     max_iterations: int = 50
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
@@ -195,8 +199,12 @@ class Solver:
         steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
                  if self.cfl is not None else f"{self.substeps} substeps per frame")
         if self.error_target:
-            return (f"error target {100 * self.max_density_error:g} % mean compression "
-                    f"({self.min_iterations}..{self.max_iterations} iterations), {steps}")
+            peak = (f", max {100 * self.max_peak_error:g} %" if self.max_peak_error is not None
+                    else "")
+            cheb = (f", Chebyshev rho {self.chebyshev_rho:g}" if self.chebyshev_rho is not None
+                    else "")
+            return (f"error target {100 * self.max_density_error:g} % mean compression{peak} "
+                    f"({self.min_iterations}..{self.max_iterations} iterations{cheb}), {steps}")
         return f"fixed, {self.substeps} substeps x {self.iterations} iterations" + (
             f" (CFL {self.cfl:g} up to {self.max_substeps} substeps)" if self.cfl is not None else "")
 
@@ -579,12 +587,17 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         boundary_jitter=t.float("boundary_jitter", 0.001, lo=0.0, hi=0.1),
         max_density_error=t.float("max_density_error", None if fixed else DEFAULT_DENSITY_ERROR,
                                   lo=0.0, lo_open=True, hi=1.0),
+        max_peak_error=t.float("max_peak_error", None, lo=0.0, lo_open=True, hi=1.0),
+        chebyshev_rho=t.float("chebyshev_rho", None, lo=0.0, lo_open=True, hi=0.999),
         min_iterations=t.int("min_iterations", 2, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),
     )
+    if kw["max_peak_error"] is not None and kw["max_density_error"] is None:
+        raise t.error("max_peak_error", "expected solver.max_density_error as well (the peak "
+                                        "bound is part of the error target; fixed mode has none)")
     if kw["min_iterations"] > kw["max_iterations"]:
         raise t.error("min_iterations", f"expected <= solver.max_iterations "
                                         f"({kw['max_iterations']}), got {kw['min_iterations']}")

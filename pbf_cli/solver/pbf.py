@@ -48,6 +48,7 @@ class Terms:
     vorticity_epsilon: float | None = None
     track_error: bool = False  # accumulate mean compression each iteration (error target)
     wall_friction: float | None = None  # skin-friction coefficient c_f of the walls
+    chebyshev_rho: float | None = None  # Chebyshev acceleration of the Jacobi loop (Wang 2015)
 
 
 @ti.data_oriented
@@ -88,7 +89,11 @@ class PBFSolver:
         self.lambdas = ti.field(ti.f32, n)
         self.density_ratio = ti.field(ti.f32, n)
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
+        self.compression_peak = ti.field(ti.f32, ())  # max is order-free too
         self.max_speed_sq = ti.field(ti.f32, ())
+        if terms.chebyshev_rho is not None:
+            self.iterate_now = ti.Vector.field(dim, ti.f32, n)  # x^k
+            self.iterate_before = ti.Vector.field(dim, ti.f32, n)  # x^(k-1)
         if terms.vorticity_epsilon is not None:
             self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
         self.grid = NeighbourGrid(dim, n, model.h, domain_min,
@@ -139,27 +144,45 @@ class PBFSolver:
 
     # ------------------------------------------------------------------ the algorithm
     def step(self, dt: float, iterations: int, max_error: float | None = None,
-             min_iterations: int = 1) -> tuple[int, float, bool]:
+             min_iterations: int = 1, max_peak: float | None = None) -> tuple[int, float, bool]:
         """One substep of Algorithm 1. Returns (corrections applied, last mean compression or -1,
         whether the error target was met; always True without one).
 
         With an error target, each pass computes lambda and measures the mean compression; the
         loop stops once at least `min_iterations` corrections are applied and the error is met,
-        so the last lambda pass only measures and is not counted as an iteration. A loop that
-        runs out of `iterations` has not met the target."""
+        so the last lambda pass only measures and is not counted as an iteration. With
+        `max_peak`, the target also asks that no particle be compressed by more than that. A
+        loop that runs out of `iterations` has not met the target."""
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
         used, error, met = 0, -1.0, max_error is None
+        rho = self.terms.chebyshev_rho
+        if rho is not None:
+            self.chebyshev_start()
+            omega, k, last = 1.0, 0, math.inf
         for it in range(iterations):
             self.compute_lambdas(nbrs)
+            if rho is not None:
+                # The safeguard: an iteration that raised the mean compression restarts the
+                # schedule (the sum is order-free, so is the decision).
+                now = self.compression_sum[None] * 1e-9 / self.n
+                if now > last:
+                    k = 0
+                last = now
             if max_error is not None and used >= min_iterations:
                 # Reading the sum is a sync and a launch: only where it can end the loop.
                 error = self.compression_sum[None] * 1e-9 / self.n
-                if error <= max_error:
+                if error <= max_error and (max_peak is None
+                                           or self.compression_peak[None] <= max_peak):
                     met = True
                     break
             self.apply_position_deltas(nbrs, self.tick, it + 1)
+            if rho is not None:
+                omega = 1.0 if k == 0 else (2.0 / (2.0 - rho * rho) if k == 1
+                                            else 4.0 / (4.0 - rho * rho * omega))
+                self.chebyshev_mix(omega, self.tick, it + 1)
+                k += 1
             used = it + 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -318,6 +341,7 @@ class PBFSolver:
         density and gradient come from the boundary."""
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
+            self.compression_peak[None] = 0.0
         for i in range(self.n):
             density, grad_i = self.boundary.terms(self.predicted[i])
             self.wall_gradients[i] = grad_i
@@ -335,6 +359,7 @@ class PBFSolver:
             self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
             if ti.static(self.terms.track_error):
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
+                ti.atomic_max(self.compression_peak[None], constraint)
 
     @ti.func
     def pair_weight(self, i, j, w):
@@ -363,6 +388,23 @@ class PBFSolver:
             self.predicted[i] = self.boundary.project(self.predicted[i],
                                                       self.predicted[i] + self.deltas[i],
                                                       self.ids[i], tick, iteration, False)
+
+    @ti.kernel
+    def chebyshev_start(self):
+        for i in range(self.n):
+            self.iterate_now[i] = self.predicted[i]
+            self.iterate_before[i] = self.predicted[i]
+
+    @ti.kernel
+    def chebyshev_mix(self, omega: ti.f32, tick: ti.u32, iteration: ti.i32):
+        """x^(k+1) = omega (Jacobi(x^k) - x^(k-1)) + x^(k-1), put back inside the boundary."""
+        for i in range(self.n):
+            now, before = self.iterate_now[i], self.iterate_before[i]
+            x = omega * (self.predicted[i] - before) + before
+            x = self.boundary.project(now, x, self.ids[i], tick, iteration, False)
+            self.predicted[i] = x
+            self.iterate_before[i] = now
+            self.iterate_now[i] = x
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
