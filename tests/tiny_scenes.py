@@ -8,10 +8,10 @@ scenes: a test that needs "a tiny 3D tank" takes TINY_3D rather than inventing i
 from __future__ import annotations
 
 import copy
-import json
-import math
 import re
 from typing import Any
+
+from pbf_cli.farm.sweep import to_toml  # noqa: F401  (the one TOML writer, re-exported)
 
 # 2D, 20 x 10 = 200 particles filling the tank's width, every optional term on, a pusher (x+)
 # whose schedule starts at the wall, so that the initial state is the seeded lattice at rest.
@@ -89,43 +89,3 @@ def del_key(d: Any, path: str) -> None:
     del d[steps[-1]]
 
 
-def _value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(v)
-
-
-def _is_table_array(v: Any) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-
-def to_toml(d: dict[str, Any], prefix: str = "") -> str:
-    """Writes a dict as TOML: scalars first, then [tables] and [[arrays of tables]]."""
-    lines = []
-    for k, v in d.items():
-        if not isinstance(v, dict) and not _is_table_array(v):
-            lines.append(f"{k} = {_value(v)}")
-    for k, v in d.items():
-        name = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict):
-            lines.append(f"\n[{name}]")
-            lines.append(to_toml(v, name))
-        elif _is_table_array(v):
-            for item in v:
-                lines.append(f"\n[[{name}]]")
-                lines.append(to_toml(item, name))
-    return "\n".join(x for x in lines if x) + "\n"
