@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .scene import Pusher, keyframe_segment
+from .scene import Pusher, keyframe_segment, keyframe_speed
 
 
 def wall_position(pusher: Pusher, t: float) -> float:
@@ -30,6 +30,4 @@ def max_speed(pusher: Pusher) -> float:
     if pusher.oscillate is not None:
         o = pusher.oscillate
         return 2.0 * math.pi * o.amplitude / o.period
-    keys = pusher.keyframes
-    return max((abs(xb - xa) / (tb - ta) for (ta, xa), (tb, xb) in zip(keys, keys[1:])
-                if tb > ta), default=0.0)
+    return keyframe_speed(pusher.keyframes)

@@ -17,7 +17,7 @@ from .guard import Bounds, Energy, violation
 from .layout import Layout, plan_layout, seed_positions
 from .pusher import max_speed as pusher_speed
 from .pusher import wall_position
-from .scene import Scene
+from .scene import Scene, keyframe_speed
 from .solver.model import Model, build_model
 
 # The error-target mode's substep controller (README, "Modes"). The iterations a target needs
@@ -26,17 +26,13 @@ from .solver.model import Model, build_model
 # the substeps, and one that needed very few lets it take half; the band is wide enough that
 # halving dt never lands right back above it.
 RAISE_ABOVE = 12.0  # mean iterations per substep (capped at half of max_iterations)
-LOWER_BELOW = RAISE_ABOVE / 4
+LOWER_RATIO = 0.25  # ... and halve below this fraction of it
 
 
 def moving_speed(scene: Scene) -> float:
     """The fastest any boundary moves [m/s]: the pusher's wall or a keyframed obstacle."""
     speeds = [pusher_speed(scene.pusher)] if scene.pusher is not None else []
-    for o in scene.obstacles:
-        keys = o.keyframes
-        speeds += [math.dist(xa, xb) / (tb - ta) for (ta, xa), (tb, xb) in zip(keys, keys[1:])
-                   if tb > ta]
-    return max(speeds, default=0.0)
+    return max(speeds + [keyframe_speed(o.keyframes) for o in scene.obstacles], default=0.0)
 
 
 class SimulationError(RuntimeError):
@@ -187,7 +183,7 @@ class Simulation:
             raise_above = min(RAISE_ABOVE, 0.5 * s.max_iterations)
             if step.iterations > raise_above:
                 floor = min(2 * step.substeps, s.max_substeps)
-            elif step.iterations < raise_above / 4:
+            elif step.iterations < LOWER_RATIO * raise_above:
                 floor = max(floor // 2, s.substeps)
             self.substep_floor = floor
         self.frame += 1

@@ -100,6 +100,16 @@ class Obstacle:
         return tuple(a + (b - a) * f for a, b in zip(xa, xb))
 
 
+def keyframe_speed(keys) -> float:
+    """The fastest a keyframe schedule ((t, value), ...) moves [m/s]; values are coordinates or
+    points."""
+    def point(x):
+        return x if isinstance(x, (tuple, list)) else (x,)
+
+    return max((math.dist(point(xa), point(xb)) / (tb - ta)
+                for (ta, xa), (tb, xb) in zip(keys, keys[1:]) if tb > ta), default=0.0)
+
+
 def keyframe_segment(keys, repeat: bool, t: float):
     """(value before, value after, fraction between) of a keyframe schedule ((t, value), ...)
     at time t: linear between keys, held before the first and after the last, looped with

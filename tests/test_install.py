@@ -14,7 +14,6 @@ from pathlib import Path
 
 from click.testing import CliRunner
 
-from pbf_cli.bundled import bundled_scenes
 from pbf_cli.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent

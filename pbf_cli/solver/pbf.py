@@ -163,16 +163,18 @@ class PBFSolver:
             omega, k, last = 1.0, 0, math.inf
         for it in range(iterations):
             self.compute_lambdas(nbrs)
+            can_stop = max_error is not None and used >= min_iterations
+            if rho is not None or can_stop:
+                # Reading the sum is a sync and a launch: only where it is used.
+                now = self.compression_sum[None] * 1e-9 / self.n
             if rho is not None:
                 # The safeguard: an iteration that raised the mean compression restarts the
                 # schedule (the sum is order-free, so is the decision).
-                now = self.compression_sum[None] * 1e-9 / self.n
                 if now > last:
                     k = 0
                 last = now
-            if max_error is not None and used >= min_iterations:
-                # Reading the sum is a sync and a launch: only where it can end the loop.
-                error = self.compression_sum[None] * 1e-9 / self.n
+            if can_stop:
+                error = now
                 if error <= max_error and (max_peak is None
                                            or self.compression_peak[None] <= max_peak):
                     met = True
