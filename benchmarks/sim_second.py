@@ -5,12 +5,16 @@
         [--scene configs/dam_break_3d.toml] [--seconds 1.0] [--repeat 3]
 
 Each VARIANT is a folder holding pbf_cli/, optionally followed by `:key=value,...` solver
-overrides. Every variant simulates the same scene with the headline settings of issue 12 laid
-over it (error target 0.1 % mean compression, CFL 0.4, at least `--min-substeps` per frame, so
-dt <= 5 ms at 50 fps), from 0 to `--seconds`, in one process: frames alternate between the
-variants (order flipped every frame), so the machine's drift hits all alike. Older checkouts
-pick a frame's substeps from its start speed (`advance_frame(max_speed)`); newer ones step by
-CFL substep by substep (`advance_frame()`); both are driven as their own `pbf run` drives them.
+overrides. Every variant simulates the same scene in its checkout's own error-target mode: the
+scene's `[solver]` `iterations` and `substeps` lines are dropped, so a checkout whose defaults
+are the error target (this one) runs exactly what a user who writes no `[solver]` key gets;
+then the headline settings of issue 12 are laid over it (mean compression 0.1 %, at least
+`--min-substeps` per frame, so dt <= 5 ms at 50 fps, and CFL 0.4 where the checkout has no CFL
+default, as aeba429), then the overrides; from 0 to `--seconds`, in one process: frames
+alternate between the variants (order flipped every frame), so the machine's drift hits all
+alike. Older checkouts pick a frame's substeps from its start speed (`advance_frame(max_speed)`);
+newer ones step by CFL substep by substep (`advance_frame()`); both are driven as their own
+`pbf run` drives them.
 
 Prints per variant and repeat: wall seconds per simulated second (the first frame, which
 compiles the kernels, is timed apart and left out), mean substeps per frame and iterations per
@@ -32,7 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
-HEADLINE = {"max_density_error": 0.001, "cfl": 0.4, "max_substeps": 256}
+HEADLINE = {"max_density_error": 0.001, "max_substeps": 256}
+SHOWN = ("cfl", "relaxation", "chebyshev_rho", "max_peak_error", "min_iterations")
+CFL_WHERE_NONE = 0.4  # aeba429 had no CFL default: the issue measured it at 0.4
 
 
 def parse_variant(text: str) -> tuple[Path, dict]:
@@ -50,12 +56,17 @@ class Variant:
                                       if overrides else "")
         self.runner = importlib.import_module(f"pbf_variant{k}.runner")
         scene = importlib.import_module(f"pbf_variant{k}.scene").load_scene(scene_path)
+        headline = dict(HEADLINE)
+        if scene.solver.cfl is None:
+            headline["cfl"] = CFL_WHERE_NONE
         solver = dataclasses.replace(scene.solver, substeps=min_substeps,
-                                     **{**HEADLINE, **overrides})
+                                     **{**headline, **overrides})
         if "guard" in {f.name for f in dataclasses.fields(solver)}:
             solver = dataclasses.replace(solver, guard=False)  # measure, never stop
         self.scene = dataclasses.replace(scene, solver=solver)
         self.old_api = "max_speed" in inspect.signature(self.runner.Simulation.advance_frame).parameters
+        self.settings = ", ".join(f"{name} {getattr(solver, name)}" for name in SHOWN
+                                  if hasattr(solver, name))
 
     def start(self) -> None:
         self.sim = self.runner.Simulation(self.scene)
@@ -101,12 +112,17 @@ def main() -> None:
     args = ap.parse_args()
 
     staging = Path(tempfile.mkdtemp(prefix="pbf-sim-second-"))
+    # The scene in error-target mode: its fixed-mode lines dropped (see the docstring).
+    lines = Path(args.scene).read_text().splitlines()
+    stripped = staging / Path(args.scene).name
+    stripped.write_text("\n".join(line for line in lines
+                                  if not line.strip().startswith(("iterations", "substeps"))) + "\n")
     parsed = [parse_variant(v) for v in args.variants]
     for k, (checkout, _) in enumerate(parsed):
         shutil.copytree(checkout / "pbf_cli", staging / f"pbf_variant{k}")
     sys.path.insert(0, str(staging))
     importlib.import_module("pbf_variant0.backend").init_taichi("cpu", None)
-    variants = [Variant(k, c, o, args.scene, args.min_substeps) for k, (c, o) in enumerate(parsed)]
+    variants = [Variant(k, c, o, str(stripped), args.min_substeps) for k, (c, o) in enumerate(parsed)]
     frames = int(round(args.seconds * variants[0].scene.scene.fps))
     for repeat in range(args.repeat):
         for v in variants:
@@ -118,6 +134,7 @@ def main() -> None:
         print(f"repeat {repeat + 1}: frames 1..{frames - 1} of {args.scene}", flush=True)
         for v in variants:
             print("  " + v.row(frames - 1), flush=True)
+            print("      (" + v.settings + ")", flush=True)
     shutil.rmtree(staging, ignore_errors=True)
 
 

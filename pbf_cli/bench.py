@@ -2,9 +2,10 @@
 
 Three sections, all printed as tables and written as CSV into the output folder:
 
-- headline: wall seconds per simulated second of dam_break_3d from 0 to 1 s at the error target
-  0.1 % mean compression with CFL 0.4 stepping (at least 4 substeps per frame: dt <= 5 ms), with
-  the substeps and iterations used and the mean and max compression over the frames (issue 12).
+- headline: wall seconds per simulated second of dam_break_3d from 0 to 1 s in the default
+  error-target mode (0.1 % mean compression, CFL stepping; at least 4 substeps per frame:
+  dt <= 5 ms), with the substeps and iterations used and the mean and max compression over the
+  frames (issue 12); beside it the previous release's default (plain Jacobi, CFL 0.4).
 - scenes: the bundled benchmark scenes (configs/dam_break_3d.toml, configs/paper_2d.toml) for a
   fixed number of substeps after one warm-up frame (which compiles the kernels): ms per substep,
   particle-iterations per second, mean and max compression at the end.
@@ -33,11 +34,21 @@ from .validation import RELEASE_OFFSET_T, DamBreakSetup, run_dambreak
 
 DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes)
 HEADLINE_SCENE = "dam_break_3d"
-# The headline row's settings laid over the scene (benchmarks/sim_second.py uses the same).
-HEADLINE = {"max_density_error": 0.001, "cfl": 0.4, "substeps": 4, "max_substeps": 256}
-# The opt-in convergence levers of issue 12, timed beside the default as a second row.
-ACCELERATED = {"relaxation": 0.25, "chebyshev_rho": 0.9, "max_peak_error": 0.012,
-               "min_iterations": 1}
+# The headline row runs the scene in the product's error-target mode: the defaults a scene with
+# no [solver] keys gets (scene.Solver), at least 4 substeps per frame (dt <= 5 ms at 50 fps).
+HEADLINE_FIELDS = ("max_density_error", "cfl", "relaxation", "chebyshev_rho", "max_peak_error",
+                   "min_iterations", "max_iterations", "max_substeps")
+# The second row: the error target as the previous release ran it by default (plain Jacobi at
+# relaxation 1, no peak bound, CFL 0.4), timed beside it.
+PREVIOUS_DEFAULT = {"relaxation": 1.0, "chebyshev_rho": None, "max_peak_error": None,
+                    "min_iterations": 2, "cfl": 0.4}
+
+
+def headline_settings() -> dict:
+    from .scene import Solver
+
+    defaults = Solver()
+    return {**{name: getattr(defaults, name) for name in HEADLINE_FIELDS}, "substeps": 4}
 
 
 # --------------------------------------------------------------------------- the headline
@@ -48,7 +59,8 @@ def headline_scene(path: str | Path, **overrides):
     from .scene import load_scene
 
     scene = load_scene(path)
-    return replace(scene, solver=replace(scene.solver, guard=False, **{**HEADLINE, **overrides}))
+    return replace(scene, solver=replace(scene.solver, guard=False,
+                                         **{**headline_settings(), **overrides}))
 
 
 def bench_headline(path: str | Path, seconds: float = 1.0,
@@ -78,7 +90,8 @@ def bench_headline(path: str | Path, seconds: float = 1.0,
     simulated = (frames - 1) * sim.frame_dt
     return {
         "scene": str(path),
-        "settings": ",".join(f"{k}={v:g}" for k, v in overrides.items()) or "default",
+        "settings": ",".join(f"{k}={'off' if v is None else f'{v:g}'}"
+                             for k, v in overrides.items()) or "default",
         "particles": sim.n,
         "simulated_s": simulated,
         "wall_s_per_simulated_s": wall / simulated,
@@ -286,10 +299,12 @@ def run_bench(out: Path, scenes: list[str] | None, substeps: int, configs: list[
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
     if headline:
-        echo(f"headline: {headline} from 0 to {headline_seconds:g} s at mean compression 0.1 %, "
-             f"CFL 0.4, >= 4 substeps per frame")
+        from .scene import Solver
+
+        echo(f"headline: {headline} from 0 to {headline_seconds:g} s in the default error-target "
+             f"mode ({Solver().mode()}), >= 4 substeps per frame; then the previous default")
         rows = [bench_headline(Path(resolve_scene(headline)), headline_seconds, echo, **o)
-                for o in ({}, ACCELERATED)]
+                for o in ({}, PREVIOUS_DEFAULT)]
         for r in rows:
             r["scene"] = headline
         for line in format_table(rows, HEADLINE_COLUMNS):

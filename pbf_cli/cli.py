@@ -251,8 +251,9 @@ def validate(scene):
                    "to show convergence [default: 20 and 40 in 2D, 12 in 3D; tank 20].")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="validation",
               show_default=True, help="Folder for dambreak.csv and dambreak.png.")
-@click.option("--cfl", type=click.FloatRange(min=0.01, max=2.0), default=0.4, show_default=True,
-              help="Time step as a fraction of spacing / (2 sqrt(2 g a)).")
+@click.option("--cfl", type=click.FloatRange(min=0.01, max=2.0), default=1.0, show_default=True,
+              help="Time step as a fraction of spacing / (2 sqrt(2 g a)), the front speed; "
+                   "the solver's own CFL bound (solver.cfl, 1.0 by default) also holds.")
 @click.option("--max-density-error", type=click.FloatRange(min=1e-6, max=0.5), default=1e-3,
               show_default=True, help="Mean compression target of the solver.")
 @click.option("--wall-friction", type=click.FloatRange(min=0.0, max=1.0), default=None,

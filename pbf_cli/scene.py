@@ -172,7 +172,15 @@ class WallFriction:
 # The default contract: a scene that sets none of solver.iterations, max_density_error and cfl is
 # simulated to this mean compression, with substeps chosen by this CFL number (README, "Modes").
 DEFAULT_DENSITY_ERROR = 0.001
-DEFAULT_CFL = 0.4
+DEFAULT_CFL = 1.0
+# How the error target converges, unless the scene says otherwise (issue 12, README "Speed at
+# equal error"): a smaller epsilon with Chebyshev acceleration of the Jacobi loop, and a bound on
+# the most compressed particle so that the faster loop cannot trade the peak for the mean. Fixed
+# mode keeps plain Jacobi at relaxation 1.0 (its iteration count is not checked by anything).
+DEFAULT_PEAK_ERROR = 0.012
+DEFAULT_CHEBYSHEV_RHO = 0.9
+TARGET_RELAXATION = 0.25
+FIXED_RELAXATION = 1.0
 
 
 @dataclass(frozen=True)
@@ -182,15 +190,16 @@ class Solver:
     gravity: tuple[float, ...] = ()  # [m/s^2]; empty = -9.81 along y
     kernel: str = "cubic"  # "cubic" (one kernel for W and grad W) or "poly6_spiky" (the paper's)
     kernel_ratio: float = 2.0  # kernel radius h / particle spacing
-    relaxation: float = 1.0  # epsilon / (rest sum_k |grad C|^2), eq. 11; > 0 keeps Jacobi stable
+    relaxation: float = TARGET_RELAXATION  # epsilon / (rest sum_k |grad C|^2), eq. 11; 1.0 in fixed mode
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
     # Mean compression target; None = fixed iterations (only when `iterations` is given alone).
     max_density_error: float | None = DEFAULT_DENSITY_ERROR
     # The largest compression of any particle the error target also allows; None = mean only.
-    max_peak_error: float | None = None
-    # Chebyshev acceleration of the Jacobi iteration (Wang 2015), spectral radius; None = off.
-    chebyshev_rho: float | None = None
-    min_iterations: int = 2
+    max_peak_error: float | None = DEFAULT_PEAK_ERROR
+    # Chebyshev acceleration of the Jacobi iteration (Wang 2015), spectral radius; None = off
+    # (`chebyshev_rho = 0` in a scene; off by default in fixed mode).
+    chebyshev_rho: float | None = DEFAULT_CHEBYSHEV_RHO
+    min_iterations: int = 1
     max_iterations: int = 50
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
     max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
@@ -587,19 +596,23 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
     # Fixed counts only for those who ask: `iterations` without an error target. Otherwise the
     # error target and CFL stepping are on, at the defaults unless the scene sets them.
     fixed = t.has("iterations") and not t.has("max_density_error")
+    target = not fixed
     kw: dict[str, Any] = dict(
         substeps=t.int("substeps", 4, lo=1, hi=100_000),
         iterations=t.int("iterations", 4, lo=1, hi=10_000),
         gravity=t.vector("gravity", dim, default=tuple(-9.81 if a == 1 else 0.0 for a in range(dim))),
         kernel=t.str("kernel", "cubic", choices=("cubic", "poly6_spiky")),
         kernel_ratio=t.float("kernel_ratio", 2.0, lo=1.2, hi=4.0),
-        relaxation=t.float("relaxation", 1.0, lo=0.0, lo_open=True, hi=1e6),
+        relaxation=t.float("relaxation", FIXED_RELAXATION if fixed else TARGET_RELAXATION,
+                           lo=0.0, lo_open=True, hi=1e6),
         boundary_jitter=t.float("boundary_jitter", 0.001, lo=0.0, hi=0.1),
         max_density_error=t.float("max_density_error", None if fixed else DEFAULT_DENSITY_ERROR,
                                   lo=0.0, lo_open=True, hi=1.0),
-        max_peak_error=t.float("max_peak_error", None, lo=0.0, lo_open=True, hi=1.0),
-        chebyshev_rho=t.float("chebyshev_rho", None, lo=0.0, lo_open=True, hi=0.999),
-        min_iterations=t.int("min_iterations", 2, lo=1, hi=10_000),
+        max_peak_error=t.float("max_peak_error", DEFAULT_PEAK_ERROR if target else None,
+                               lo=0.0, lo_open=True, hi=1.0),
+        chebyshev_rho=t.float("chebyshev_rho", DEFAULT_CHEBYSHEV_RHO if target else None,
+                              lo=0.0, hi=0.999) or None,  # 0 = plain Jacobi
+        min_iterations=t.int("min_iterations", 1, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),

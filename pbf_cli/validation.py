@@ -68,11 +68,11 @@ class DamBreakSetup:
     depth: float = 0.5  # 3D only: channel width along z, in a (free-slip side walls)
     t_end: float = 9.5  # last T simulated
     frame_T: float = 0.1  # T between samples of the front
-    cfl: float = 0.4  # dt = cfl * spacing / (2 sqrt(2 g a)): a fixed dimensionless step
+    cfl: float = 1.0  # dt = cfl * spacing / (2 sqrt(2 g a)): a fixed dimensionless step (at most)
     substeps: int | None = None  # per frame; overrides cfl when given
     iterations: int = 4  # fixed-count mode, used when max_density_error is None
     max_density_error: float | None = 0.001  # mean compression target (None: fixed iterations)
-    min_iterations: int = 2
+    min_iterations: int = 1
     max_iterations: int = 50
     kernel_ratio: float = 2.0
     kernel: str = "cubic"  # solver.kernel: "cubic" or "poly6_spiky"

@@ -44,7 +44,7 @@ def collapse(**solver):
 
 
 def test_the_peak_bound_holds_every_frame(taichi_cpu):
-    free = collapse()
+    free = collapse(max_peak_error=None)
     assert max(r[0] for r in free) > 0.005  # without the bound some particle is past 0.5 %
     bound = collapse(max_peak_error=0.005)
     assert max(r[0] for r in bound) <= 0.005 * (1 + 1e-4)
@@ -53,8 +53,10 @@ def test_the_peak_bound_holds_every_frame(taichi_cpu):
 
 
 def test_chebyshev_meets_the_target_in_fewer_iterations(taichi_cpu):
-    plain = collapse(relaxation=0.25)
-    fast = collapse(relaxation=0.25, chebyshev_rho=0.9)
+    plain = collapse(chebyshev_rho=None)
+    fast = collapse()  # the default: relaxation 0.25, Chebyshev rho 0.9
+    assert dataclasses.replace(parse_scene(textwrap.dedent(COLLAPSE_2D.format(solver="")))
+                               ).solver.chebyshev_rho == 0.9
     assert all(r[1] <= 0.001 for r in fast)
     assert sum(r[2] for r in fast) < 0.95 * sum(r[2] for r in plain)
 
@@ -73,7 +75,7 @@ def test_chebyshev_runs_are_the_same_bytes_on_one_and_two_threads(tmp_path):
 
 @pytest.mark.parametrize("key,value,expected", [
     ("max_peak_error", "0.0", "max_peak_error"), ("max_peak_error", "2.0", "max_peak_error"),
-    ("chebyshev_rho", "1.0", "chebyshev_rho"), ("chebyshev_rho", "0.0", "chebyshev_rho")])
+    ("chebyshev_rho", "1.0", "chebyshev_rho"), ("chebyshev_rho", "-0.1", "chebyshev_rho")])
 def test_the_keys_are_range_checked(key, value, expected):
     with pytest.raises(SceneError, match=expected):
         parse_scene(textwrap.dedent(COLLAPSE_2D.format(solver=f"{key} = {value}")), "<s>")

@@ -100,7 +100,7 @@ def test_validate_names_the_mode(tmp_path):
     r = pbf("validate", write(tmp_path, tank_toml("2d")))
     assert r.exit_code == 0
     assert "mode:        error target 0.1 % mean compression" in r.stdout
-    assert "CFL 0.4" in r.stdout
+    assert "max 1.2 % (1..50 iterations, Chebyshev rho 0.9), CFL 1," in r.stdout
     r = pbf("validate", write(tmp_path, tank_toml("2d", "substeps = 16\niterations = 4")))
     assert r.exit_code == 0
     assert "mode:        fixed, 16 substeps x 4 iterations" in r.stdout
@@ -110,10 +110,17 @@ def test_explicit_keys_choose_the_mode():
     def solver(keys):
         return parse_scene(tank_toml("2d", keys)).solver
 
-    assert solver("").max_density_error == 0.001 and solver("").cfl == 0.4
+    default = solver("")
+    assert default.max_density_error == 0.001 and default.cfl == 1.0
+    # The error target's convergence (issue 12): smaller epsilon, Chebyshev, a peak bound.
+    assert (default.relaxation, default.chebyshev_rho, default.max_peak_error,
+            default.min_iterations) == (0.25, 0.9, 0.012, 1)
     assert solver("substeps = 8").error_target  # substeps alone: still the default mode
     fixed = solver("iterations = 4")
     assert not fixed.error_target and fixed.cfl is None
+    # Fixed mode keeps plain Jacobi at relaxation 1: its iterations are not checked.
+    assert (fixed.relaxation, fixed.chebyshev_rho, fixed.max_peak_error) == (1.0, None, None)
+    assert solver("chebyshev_rho = 0.0").chebyshev_rho is None  # 0 = plain Jacobi
     assert solver("iterations = 4\ncfl = 0.5").cfl == 0.5
     assert solver("iterations = 4\nmax_density_error = 0.01").error_target
 
