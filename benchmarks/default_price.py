@@ -1,5 +1,5 @@
 """The price of the default mode: a bundled scene in fixed mode against the same scene with its
-fixed counts removed (error target 0.1 %, CFL 0.4), frames alternated between the two.
+fixed counts removed (the default error-target mode), frames alternated between the two.
 
     .venv/bin/python benchmarks/default_price.py [--seconds S] [SCENE.toml ...]
 
@@ -22,19 +22,27 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from pbf_cli.backend import init_taichi  # noqa: E402
-from pbf_cli.scene import DEFAULT_CFL, DEFAULT_DENSITY_ERROR, load_scene  # noqa: E402
+from pbf_cli.scene import FIXED_RELAXATION, Solver, load_scene  # noqa: E402
 
 SCENES = ("configs/dam_break_3d.toml", "configs/paper_3d.toml")
 
 
 def variants(path: str):
-    """(fixed, default) versions of a scene; a bundled scene in the default mode is made fixed
-    with its substeps and 4 iterations."""
+    """(fixed, default) versions of a scene: a bundled scene in the default mode is made fixed
+    with its substeps and 4 iterations (plain Jacobi at relaxation 1, as fixed mode parses); a
+    fixed one gets the error-target mode's defaults (scene.Solver) for the keys it did not set."""
     sc = load_scene(ROOT / path if not Path(path).is_absolute() else path)
     s = sc.solver
-    fixed = dataclasses.replace(s, max_density_error=None, cfl=None,
+    fixed = dataclasses.replace(s, max_density_error=None, cfl=None, max_peak_error=None,
+                                chebyshev_rho=None, relaxation=FIXED_RELAXATION,
                                 iterations=s.iterations if not s.error_target else 4)
-    default = dataclasses.replace(s, max_density_error=DEFAULT_DENSITY_ERROR, cfl=DEFAULT_CFL)
+    if s.error_target:
+        default = s
+    else:
+        d = Solver()
+        default = dataclasses.replace(s, **{name: getattr(d, name) for name in (
+            "max_density_error", "cfl", "relaxation", "chebyshev_rho", "max_peak_error",
+            "min_iterations")})
     return [("fixed", dataclasses.replace(sc, solver=fixed)),
             ("default", dataclasses.replace(sc, solver=default))]
 

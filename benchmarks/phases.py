@@ -52,7 +52,7 @@ def main() -> None:
         for it in range(iterations):
             timed("compute_lambdas", s.compute_lambdas, grid.neighbours)
             timed("apply_position_deltas", s.apply_position_deltas, grid.neighbours, s.tick,
-                  it + 1)
+                  it + 1, 1.0)
         timed("update_velocities", s.update_velocities, dt)
         timed("commit_positions", s.commit_positions)
         s.tick += 1

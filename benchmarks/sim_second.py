@@ -46,7 +46,8 @@ def parse_variant(text: str) -> tuple[Path, dict]:
     overrides = {}
     for item in filter(None, rest.split(",")):
         key, _, value = item.partition("=")
-        overrides[key] = float(value) if any(c in value for c in ".e") else int(value)
+        overrides[key] = (None if value == "none"
+                          else float(value) if any(c in value for c in ".e") else int(value))
     return Path(path), overrides
 
 

@@ -248,6 +248,12 @@ def test_coincident_particles(taichi_cpu):
     # ~28 m/s (13 m/s at a fixed dt of 1/8 frame); a blow-up would be far beyond either.
     assert max_speed(stats) < 40.0
     assert stats[-1]["mean_compression"] < 0.005
+    # The Chebyshev acceleration of the default is held back while any particle is compressed
+    # past 10 % (pbf.CHEBYSHEV_PEAK_BELOW): accelerating these projections threw the pairs apart
+    # at 42 m/s, against 10 m/s with plain Jacobi.
+    _, plain, _ = simulate(SETTLING_2D.format(frames=15, w=0.2, h=0.2)
+                           + "    chebyshev_rho = 0.0\n", override=pairs)
+    assert max_speed(stats) < 2.0 * max_speed(plain)
 
 
 @pytest.mark.parametrize("spread", [0.5, 0.0], ids=["one-cell", "one-point"])

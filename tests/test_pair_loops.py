@@ -63,7 +63,7 @@ def test_pair_loops_match_brute_force(taichi_cpu, dim):
     weight = np.where(near, lambdas[:, None] + lambdas[None, :] + s_corr, 0.0)
     deltas = (weight[..., None] * grad).sum(1)
     s.lambdas.from_numpy(lambdas.astype(np.float32))  # Δp from exactly these λ
-    s.apply_position_deltas(grid.neighbours, 0, 1)
+    s.apply_position_deltas(grid.neighbours, 0, 1, 1.0)
     got = s.deltas.to_numpy()
     np.testing.assert_allclose(got, deltas, rtol=1e-3, atol=1e-4 * np.abs(deltas).max())
 

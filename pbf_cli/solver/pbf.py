@@ -37,6 +37,12 @@ from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_
                     poly6_norm, spiky_grad_norm)
 
 
+# Compression (mean, and of the most compressed particle) above which the Jacobi loop is not
+# accelerated.
+CHEBYSHEV_BELOW = 0.05
+CHEBYSHEV_PEAK_BELOW = 0.1
+
+
 @dataclass(frozen=True)
 class Terms:
     """The optional physics a scene switches on; None = compiled out."""
@@ -91,7 +97,8 @@ class PBFSolver:
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
         self.compression_peak = ti.field(ti.f32, ())  # max is order-free too
         self.max_speed_sq = ti.field(ti.f32, ())
-        if terms.chebyshev_rho is not None:
+        self.use_chebyshev = terms.chebyshev_rho is not None
+        if self.use_chebyshev:
             self.iterate_now = ti.Vector.field(dim, ti.f32, n)  # x^k
             self.iterate_before = ti.Vector.field(dim, ti.f32, n)  # x^(k-1)
         if terms.vorticity_epsilon is not None:
@@ -168,9 +175,13 @@ class PBFSolver:
                 # Reading the sum is a sync and a launch: only where it is used.
                 now = self.compression_sum[None] * 1e-9 / self.n
             if rho is not None:
-                # The safeguard: an iteration that raised the mean compression restarts the
-                # schedule (the sum is order-free, so is the decision).
-                if now > last:
+                # The safeguards (on order-free sums, so the same on any thread count): an
+                # iteration that raised the mean compression restarts the schedule, and so
+                # does a state compressed past CHEBYSHEV_BELOW: the acceleration is built on
+                # the linear regime near rest, and far from it (an over-packed start) it only
+                # amplified the expansion (tests/test_hard_cases.py).
+                if now > last or now > CHEBYSHEV_BELOW \
+                        or self.compression_peak[None] > CHEBYSHEV_PEAK_BELOW:
                     k = 0
                 last = now
             if can_stop:
@@ -179,12 +190,11 @@ class PBFSolver:
                                            or self.compression_peak[None] <= max_peak):
                     met = True
                     break
-            self.apply_position_deltas(nbrs, self.tick, it + 1)
             if rho is not None:
                 omega = 1.0 if k == 0 else (2.0 / (2.0 - rho * rho) if k == 1
                                             else 4.0 / (4.0 - rho * rho * omega))
-                self.chebyshev_mix(omega, self.tick, it + 1)
                 k += 1
+            self.apply_position_deltas(nbrs, self.tick, it + 1, omega if rho is not None else 1.0)
             used = it + 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -376,9 +386,11 @@ class PBFSolver:
         return self.pair_weight(i, j, w) * (self.rest_volume * g)
 
     @ti.kernel
-    def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32):
+    def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32,
+                              omega: ti.f32):
         """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the solids (eq. 12,
-        14); then x_i += dp_i with the boundary projection (all dp first: Jacobi)."""
+        14); then x_i += dp_i with the boundary projection (all dp first: Jacobi), and with
+        Chebyshev on, the mix with the iterate before (omega)."""
         for i in range(self.n):
             # Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
             # lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably
@@ -387,9 +399,11 @@ class PBFSolver:
             dp = self.lambdas[i] * self.wall_gradients[i]
             self.deltas[i] = self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True)
         for i in range(self.n):
-            self.predicted[i] = self.boundary.project(self.predicted[i],
-                                                      self.predicted[i] + self.deltas[i],
-                                                      self.ids[i], tick, iteration, False)
+            x = self.boundary.project(self.predicted[i], self.predicted[i] + self.deltas[i],
+                                      self.ids[i], tick, iteration, False)
+            if ti.static(self.use_chebyshev):
+                x = self.chebyshev_mix(i, x, omega, tick, iteration)
+            self.predicted[i] = x
 
     @ti.kernel
     def chebyshev_start(self):
@@ -397,16 +411,16 @@ class PBFSolver:
             self.iterate_now[i] = self.predicted[i]
             self.iterate_before[i] = self.predicted[i]
 
-    @ti.kernel
-    def chebyshev_mix(self, omega: ti.f32, tick: ti.u32, iteration: ti.i32):
-        """x^(k+1) = omega (Jacobi(x^k) - x^(k-1)) + x^(k-1), put back inside the boundary."""
-        for i in range(self.n):
-            now, before = self.iterate_now[i], self.iterate_before[i]
-            x = omega * (self.predicted[i] - before) + before
-            x = self.boundary.project(now, x, self.ids[i], tick, iteration, False)
-            self.predicted[i] = x
-            self.iterate_before[i] = now
-            self.iterate_now[i] = x
+    @ti.func
+    def chebyshev_mix(self, i, jacobi, omega, tick, iteration):
+        """x^(k+1) = omega (Jacobi(x^k) - x^(k-1)) + x^(k-1) (Wang 2015), put back inside the
+        boundary; part of the Delta p pass's last loop (a launch of its own cost 0.7 ms)."""
+        now, before = self.iterate_now[i], self.iterate_before[i]
+        x = omega * (jacobi - before) + before
+        x = self.boundary.project(now, x, self.ids[i], tick, iteration, False)
+        self.iterate_before[i] = now
+        self.iterate_now[i] = x
+        return x
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
