@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from pbf_cli.backend import init_taichi  # noqa: E402
-from pbf_cli.scene import FIXED_RELAXATION, Solver, load_scene  # noqa: E402
+from pbf_cli.scene import Solver, load_scene  # noqa: E402
 
 SCENES = ("configs/dam_break_3d.toml", "configs/paper_3d.toml")
 
@@ -33,9 +33,7 @@ def variants(path: str):
     fixed one gets the error-target mode's defaults (scene.Solver) for the keys it did not set."""
     sc = load_scene(ROOT / path if not Path(path).is_absolute() else path)
     s = sc.solver
-    fixed = dataclasses.replace(s, max_density_error=None, cfl=None, max_peak_error=None,
-                                chebyshev_rho=None, relaxation=FIXED_RELAXATION,
-                                iterations=s.iterations if not s.error_target else 4)
+    fixed = s.as_fixed(s.substeps, s.iterations if not s.error_target else 4)
     if s.error_target:
         default = s
     else:

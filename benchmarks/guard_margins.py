@@ -61,8 +61,7 @@ def cases(frames: int):
         if path.stem in FIXED_BEFORE:
             substeps, iterations = FIXED_BEFORE[path.stem]
             yield f"{path.stem} (fixed {substeps} x {iterations})", dataclasses.replace(
-                sc, solver=dataclasses.replace(sc.solver, substeps=substeps, iterations=iterations,
-                                               max_density_error=None, cfl=None))
+                sc, solver=sc.solver.as_fixed(substeps, iterations))
     yield "dambreak 2D a/20", v.dambreak_scene(v.DamBreakSetup(dim=2, resolution=20))
     for dim in (2, 3):
         setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)

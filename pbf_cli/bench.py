@@ -166,15 +166,16 @@ class BenchConfig:
 
 
 def sweep_configs(dim: int = 2, resolution: int = 16) -> list[BenchConfig]:
-    """The default sweep: one knob at a time around the baseline (error target 0.1 %, CFL 0.4)."""
+    """The default sweep: one knob at a time around the baseline, the default error-target
+    mode (error target 0.1 %, CFL 1); the fixed-iteration rows keep the baseline's dt."""
     base = DamBreakSetup(dim=dim, resolution=resolution)
     fixed = replace(base, max_density_error=None)
-    rows = [BenchConfig("baseline err=1e-3 cfl=0.4 h=2d", "baseline", base)]
+    rows = [BenchConfig(f"baseline err=1e-3 cfl={base.cfl:g} h=2d", "baseline", base)]
     rows += [BenchConfig(f"iterations={n}", "iterations", replace(fixed, iterations=n))
              for n in (2, 4, 8)]
     rows += [BenchConfig(f"err={e:g}", "error target", replace(base, max_density_error=e))
              for e in (1e-2, 3e-3, 3e-4)]
-    rows += [BenchConfig(f"cfl={c:g}", "substeps", replace(base, cfl=c)) for c in (0.8, 0.2)]
+    rows += [BenchConfig(f"cfl={c:g}", "substeps", replace(base, cfl=c)) for c in (2.0, 0.4)]
     rows += [BenchConfig(f"h={k:g}d", "kernel radius", replace(base, kernel_ratio=k))
              for k in (1.5, 2.5)]
     rows.append(BenchConfig("poly6_spiky", "kernel", replace(base, kernel="poly6_spiky")))

@@ -252,8 +252,8 @@ def validate(scene):
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="validation",
               show_default=True, help="Folder for dambreak.csv and dambreak.png.")
 @click.option("--cfl", type=click.FloatRange(min=0.01, max=2.0), default=1.0, show_default=True,
-              help="Time step as a fraction of spacing / (2 sqrt(2 g a)), the front speed; "
-                   "the solver's own CFL bound (solver.cfl, 1.0 by default) also holds.")
+              help="Time step as a fraction of spacing / (2 sqrt(2 g a)), the front speed: "
+                   "the substeps' floor, and the solver's CFL bound (solver.cfl).")
 @click.option("--max-density-error", type=click.FloatRange(min=1e-6, max=0.5), default=1e-3,
               show_default=True, help="Mean compression target of the solver.")
 @click.option("--wall-friction", type=click.FloatRange(min=0.0, max=1.0), default=None,
@@ -322,7 +322,7 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
 @click.option("--resolution", type=click.IntRange(min=4, max=400), default=16, show_default=True,
               help="Particles across the sweep's column width a.")
 @click.option("--only", default=None,
-              help="Comma-separated labels or knobs of the sweep to run, e.g. baseline,cfl=0.8.")
+              help="Comma-separated labels or knobs of the sweep to run, e.g. baseline,cfl=0.4.")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads.")
 @click.option("--arch", type=click.Choice(["cpu", "gpu"]), default="cpu", show_default=True)
 def bench(out, scenes, substeps, do_scenes, headline, headline_seconds, do_sweep, dim, resolution,

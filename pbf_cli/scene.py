@@ -213,6 +213,13 @@ class Solver:
     def error_target(self) -> bool:
         return self.max_density_error is not None
 
+    def as_fixed(self, substeps: int, iterations: int) -> "Solver":
+        """This solver in fixed mode, as a scene with only `substeps` and `iterations` parses:
+        no error target, no CFL, plain Jacobi at the fixed mode's relaxation (benchmarks)."""
+        return dataclasses.replace(self, substeps=substeps, iterations=iterations,
+                                   max_density_error=None, cfl=None, max_peak_error=None,
+                                   chebyshev_rho=None, relaxation=FIXED_RELAXATION)
+
     def mode(self) -> str:
         """One line for `pbf validate`, the run's log and the manifest."""
         steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
@@ -612,7 +619,8 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
                                lo=0.0, lo_open=True, hi=1.0),
         chebyshev_rho=t.float("chebyshev_rho", DEFAULT_CHEBYSHEV_RHO if target else None,
                               lo=0.0, hi=0.999) or None,  # 0 = plain Jacobi
-        min_iterations=t.int("min_iterations", 1, lo=1, hi=10_000),
+        # 2 in fixed mode, where it is unused: fixed scenes keep their identity hash.
+        min_iterations=t.int("min_iterations", 2 if fixed else 1, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),

@@ -112,9 +112,12 @@ def dambreak_toml(s: DamBreakSetup) -> str:
     block_hi = [a, 2.0 * a] + ([0.5 * s.depth * a] if s.dim == 3 else [])
     gravity = [0.0, -GRAVITY] + ([0.0] if s.dim == 3 else [])
     if s.max_density_error is not None:
+        # The same dimensionless step bounds each substep by CFL too (the front speed is about
+        # the max speed), so `cfl` is one knob: the substeps' floor and the solver's bound.
         iterations = (f"max_density_error = {s.max_density_error!r}\n"
                       f"min_iterations = {s.min_iterations}\n"
-                      f"max_iterations = {s.max_iterations}\n")
+                      f"max_iterations = {s.max_iterations}\n"
+                      f"cfl = {s.cfl!r}\n")
     else:
         iterations = f"iterations = {s.iterations}\n"
     viscosity = f"[solver.viscosity]\nc = {s.viscosity!r}\n" if s.viscosity is not None else ""

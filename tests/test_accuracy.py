@@ -204,8 +204,8 @@ def test_sweep_configs_vary_one_knob_each():
     configs = sweep_configs(2, 16)
     knobs = {c.knob for c in configs}
     assert {"iterations", "error target", "substeps", "kernel radius"} <= knobs
-    assert [c.label for c in select_configs(configs, "cfl=0.8,iterations")] == [
-        "iterations=2", "iterations=4", "iterations=8", "cfl=0.8"]
+    assert [c.label for c in select_configs(configs, "cfl=0.4,iterations")] == [
+        "iterations=2", "iterations=4", "iterations=8", "cfl=0.4"]
     with pytest.raises(ValueError):
         select_configs(configs, "nonsense")
 

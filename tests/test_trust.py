@@ -121,6 +121,10 @@ def test_explicit_keys_choose_the_mode():
     # Fixed mode keeps plain Jacobi at relaxation 1: its iterations are not checked.
     assert (fixed.relaxation, fixed.chebyshev_rho, fixed.max_peak_error) == (1.0, None, None)
     assert solver("chebyshev_rho = 0.0").chebyshev_rho is None  # 0 = plain Jacobi
+    # A fixed scene resolves to what it did before the error target's defaults changed (issue
+    # 12), so its identity hash, and a farm's --resume across the upgrade, survive.
+    assert (fixed.relaxation, fixed.min_iterations, fixed.max_peak_error, fixed.chebyshev_rho,
+            fixed.cfl, fixed.max_density_error) == (1.0, 2, None, None, None, None)
     assert solver("iterations = 4\ncfl = 0.5").cfl == 0.5
     assert solver("iterations = 4\nmax_density_error = 0.01").error_target
 
