@@ -190,7 +190,8 @@ class Solver:
     gravity: tuple[float, ...] = ()  # [m/s^2]; empty = -9.81 along y
     kernel: str = "cubic"  # "cubic" (one kernel for W and grad W) or "poly6_spiky" (the paper's)
     kernel_ratio: float = 2.0  # kernel radius h / particle spacing
-    relaxation: float = TARGET_RELAXATION  # epsilon / (rest sum_k |grad C|^2), eq. 11; 1.0 in fixed mode
+    # epsilon / (rest sum_k |grad C|^2), eq. 11; FIXED_RELAXATION in fixed mode
+    relaxation: float = TARGET_RELAXATION
     boundary_jitter: float = 0.001  # inward jitter of projected particles, fraction of spacing
     # Mean compression target; None = fixed iterations (only when `iterations` is given alone).
     max_density_error: float | None = DEFAULT_DENSITY_ERROR

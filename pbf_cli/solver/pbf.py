@@ -177,7 +177,8 @@ class PBFSolver:
             if rho is not None:
                 # The safeguards (on order-free sums, so the same on any thread count): an
                 # iteration that raised the mean compression restarts the schedule, and so
-                # does a state compressed past CHEBYSHEV_BELOW: the acceleration is built on
+                # does a state compressed past CHEBYSHEV_BELOW (mean) or CHEBYSHEV_PEAK_BELOW
+                # (any particle): the acceleration is built on
                 # the linear regime near rest, and far from it (an over-packed start) it only
                 # amplified the expansion (tests/test_hard_cases.py).
                 if now > last or now > CHEBYSHEV_BELOW \
