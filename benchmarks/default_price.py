@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from pbf_cli.backend import init_taichi  # noqa: E402
-from pbf_cli.scene import Solver, load_scene  # noqa: E402
+from pbf_cli.scene import load_scene  # noqa: E402
 
 SCENES = ("configs/dam_break_3d.toml", "configs/paper_3d.toml")
 
@@ -30,17 +30,11 @@ SCENES = ("configs/dam_break_3d.toml", "configs/paper_3d.toml")
 def variants(path: str):
     """(fixed, default) versions of a scene: a bundled scene in the default mode is made fixed
     with its substeps and 4 iterations (plain Jacobi at relaxation 1, as fixed mode parses); a
-    fixed one gets the error-target mode's defaults (scene.Solver) for the keys it did not set."""
+    fixed one gets the error-target keys of a scene with no [solver] keys (Solver.as_error_target)."""
     sc = load_scene(ROOT / path if not Path(path).is_absolute() else path)
     s = sc.solver
     fixed = s.as_fixed(s.substeps, s.iterations if not s.error_target else 4)
-    if s.error_target:
-        default = s
-    else:
-        d = Solver()
-        default = dataclasses.replace(s, **{name: getattr(d, name) for name in (
-            "max_density_error", "cfl", "relaxation", "chebyshev_rho", "max_peak_error",
-            "min_iterations")})
+    default = s if s.error_target else s.as_error_target()
     return [("fixed", dataclasses.replace(sc, solver=fixed)),
             ("default", dataclasses.replace(sc, solver=default))]
 

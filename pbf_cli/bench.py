@@ -34,21 +34,12 @@ from .validation import RELEASE_OFFSET_T, DamBreakSetup, run_dambreak
 
 DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes)
 HEADLINE_SCENE = "dam_break_3d"
-# The headline row runs the scene in the product's error-target mode: the defaults a scene with
-# no [solver] keys gets (scene.Solver), at least 4 substeps per frame (dt <= 5 ms at 50 fps).
-HEADLINE_FIELDS = ("max_density_error", "cfl", "relaxation", "chebyshev_rho", "max_peak_error",
-                   "min_iterations", "max_iterations", "max_substeps")
-# The second row: the error target as the previous release ran it by default (plain Jacobi at
-# relaxation 1, no peak bound, CFL 0.4), timed beside it.
+# The headline's first row runs the scene in the product's error-target mode
+# (Solver.as_error_target: what a scene with no [solver] keys gets), at least 4 substeps per frame
+# (dt <= 5 ms at 50 fps); the second, these keys over it: the error target as the previous release
+# ran it by default (plain Jacobi at relaxation 1, no peak bound, CFL 0.4).
 PREVIOUS_DEFAULT = {"relaxation": 1.0, "chebyshev_rho": None, "max_peak_error": None,
                     "min_iterations": 2, "cfl": 0.4}
-
-
-def headline_settings() -> dict:
-    from .scene import Solver
-
-    defaults = Solver()
-    return {**{name: getattr(defaults, name) for name in HEADLINE_FIELDS}, "substeps": 4}
 
 
 # --------------------------------------------------------------------------- the headline
@@ -59,8 +50,8 @@ def headline_scene(path: str | Path, **overrides):
     from .scene import load_scene
 
     scene = load_scene(path)
-    return replace(scene, solver=replace(scene.solver, guard=False,
-                                         **{**headline_settings(), **overrides}))
+    return replace(scene, solver=replace(scene.solver.as_error_target(), guard=False, substeps=4,
+                                         **overrides))
 
 
 def bench_headline(path: str | Path, seconds: float = 1.0,

@@ -221,6 +221,14 @@ class Solver:
                                    max_density_error=None, cfl=None, max_peak_error=None,
                                    chebyshev_rho=None, relaxation=FIXED_RELAXATION)
 
+    def as_error_target(self) -> "Solver":
+        """This solver with the error target's keys as a scene with no [solver] keys gets them
+        (the other keys kept): the default mode laid over a fixed scene (benchmarks)."""
+        d = Solver()
+        return dataclasses.replace(self, **{name: getattr(d, name) for name in (
+            "max_density_error", "max_peak_error", "chebyshev_rho", "relaxation",
+            "min_iterations", "max_iterations", "cfl", "max_substeps")})
+
     def mode(self) -> str:
         """One line for `pbf validate`, the run's log and the manifest."""
         steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
