@@ -5,7 +5,8 @@
 
 configs/dam_break_3d.toml with `fluid.particles` set (the layout picks the spacing; 39^3, 63^3,
 100^3 fill the 1 m cube), the scene's fixed settings (dt 2 ms, 5 iterations: a fixed amount of
-work, so the sizes compare), the block at rest.
+work, so the sizes compare), the block released from rest: the 28 substeps run here (0.056 s)
+drop it 1.5 cm of its 5 cm gap to the floor, so it is in free fall throughout.
 
 Time, paired: all sizes in one process, `--warmup` untimed substeps each, then `--rounds`
 rounds over the sizes (the order flipped every round), so the machine's drift hits all sizes
