@@ -13,10 +13,11 @@ rounds over the sizes (the order flipped every round), so the machine's drift hi
 alike: in each, one untimed substep of the size (its working set back into the caches the other
 sizes took) and `--timed` timed ones; prints each size's median ms per substep and ns per
 particle-substep.
-On this shared VM the speed drifts by up to 2x within minutes: sizes timed one after the other,
-each in its own process, came out from 0.65x to 1.6x of each other per particle. The warm-up is
-more than the compile: the substeps right after it run up to 2x slower (first touch of the
-fields' pages, the allocator), e.g. 1311 (compiling), 109, 71, 58, then 52-56 ms at 59k.
+On this shared VM the speed drifts by up to 2x within minutes: with sizes timed one after the
+other, each in its own process, 59k came out from 0.62x to 1.9x of 1M per particle. The warm-up
+is more than the compile: the substeps right after it run up to 2x slower (presumably first
+touch of memory and the allocator; not isolated), e.g. 1311 (compiling), 109, 71, 58, then
+52-56 ms at 59k.
 
 Memory: each size in its own process (so each peak is its own: ru_maxrss after one substep),
 bytes per particle: the whole peak over n, and the growth between consecutive sizes over their
