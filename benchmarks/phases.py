@@ -50,7 +50,7 @@ def main() -> None:
         timed("reorder_by_cell", s.reorder_by_cell, grid.order)
         timed("find_neighbours", grid.find_neighbours, s.predicted, grid.neighbours)
         for it in range(iterations):
-            timed("compute_lambdas", s.compute_lambdas, grid.neighbours)
+            timed("compute_lambdas", s.compute_lambdas, grid.neighbours, True)
             timed("apply_position_deltas", s.apply_position_deltas, grid.neighbours, s.tick,
                   it + 1, 1.0)
         timed("update_velocities", s.update_velocities, dt)

@@ -39,7 +39,7 @@ HEADLINE_SCENE = "dam_break_3d"
 # (dt <= 5 ms at 50 fps); the second, these keys over it: the error target as the previous release
 # ran it by default (plain Jacobi at relaxation 1, no peak bound, CFL 0.4).
 PREVIOUS_DEFAULT = {"relaxation": 1.0, "chebyshev_rho": None, "max_peak_error": None,
-                    "min_iterations": 2, "cfl": 0.4}
+                    "min_iterations": 2, "cfl": 0.4, "reuse_denominators": False}
 
 
 # --------------------------------------------------------------------------- the headline

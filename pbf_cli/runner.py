@@ -81,6 +81,7 @@ def terms_for(scene: Scene):
         track_error=True,  # the last iteration's mean compression is reported in both modes
         wall_friction=s.wall_friction.c_f if s.wall_friction else None,
         chebyshev_rho=s.chebyshev_rho,
+        reuse_denominators=s.reuse_denominators,
     )
 
 

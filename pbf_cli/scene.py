@@ -202,6 +202,9 @@ class Solver:
     chebyshev_rho: float | None = DEFAULT_CHEBYSHEV_RHO
     min_iterations: int = 1
     max_iterations: int = 50
+    # The lambda passes after a substep's first reuse its denominators (refreshed where a
+    # particle is compressed past 5 %); False = recomputed every pass (the paper; fixed mode).
+    reuse_denominators: bool = True
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
     max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
     guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/guard.py)
@@ -219,7 +222,8 @@ class Solver:
         no error target, no CFL, plain Jacobi at the fixed mode's relaxation (benchmarks)."""
         return dataclasses.replace(self, substeps=substeps, iterations=iterations,
                                    max_density_error=None, cfl=None, max_peak_error=None,
-                                   chebyshev_rho=None, relaxation=FIXED_RELAXATION)
+                                   chebyshev_rho=None, relaxation=FIXED_RELAXATION,
+                                   reuse_denominators=False)
 
     def as_error_target(self) -> "Solver":
         """This solver with the error target's keys as a scene with no [solver] keys gets them
@@ -227,7 +231,7 @@ class Solver:
         d = Solver()
         return dataclasses.replace(self, **{name: getattr(d, name) for name in (
             "max_density_error", "max_peak_error", "chebyshev_rho", "relaxation",
-            "min_iterations", "max_iterations", "cfl", "max_substeps")})
+            "min_iterations", "max_iterations", "cfl", "max_substeps", "reuse_denominators")})
 
     def mode(self) -> str:
         """One line for `pbf validate`, the run's log and the manifest."""
@@ -306,6 +310,8 @@ class Scene:
         d.pop("source")
         if d["solver"]["wall_friction"] is None:
             del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
+        if not d["solver"]["reuse_denominators"]:
+            del d["solver"]["reuse_denominators"]  # likewise every pass's own (fixed mode)
         if d["output"]["surface"] is None:
             del d["output"]["surface"]
         for block in d["fluid"]["blocks"]:  # likewise a plain box block, and no obstacle
@@ -631,6 +637,7 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         # 2 in fixed mode, where it is unused: fixed scenes keep their identity hash.
         min_iterations=t.int("min_iterations", 2 if fixed else 1, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
+        reuse_denominators=t.bool("reuse_denominators", target),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),

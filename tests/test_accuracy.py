@@ -92,7 +92,8 @@ def test_a_met_target_counts_only_the_corrections_applied(taichi_cpu):
     _, loose = run_frames(COLUMN_2D.format(solver="max_density_error = 0.5\n"
                                                    "    min_iterations = 2\n    guard = false\n"
                                                    "    relaxation = 1.0\n    chebyshev_rho = 0.0\n"
-                                                   "    max_peak_error = 1.0\n    cfl = 0.4"))
+                                                   "    max_peak_error = 1.0\n    cfl = 0.4\n"
+                                                   "    reuse_denominators = false"))
     _, fixed = run_frames(COLUMN_2D.format(solver="iterations = 2\n    cfl = 0.4\n"
                                                    "    guard = false"))
     assert [s["iterations"] for s in loose] == [2.0] * len(loose)

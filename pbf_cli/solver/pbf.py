@@ -41,6 +41,9 @@ from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_
 # accelerated.
 CHEBYSHEV_BELOW = 0.05
 CHEBYSHEV_PEAK_BELOW = 0.1
+# With reused denominators, a particle compressed past this at the last pass gets its
+# denominator recomputed: the corrections that move it most are where it goes stale.
+REFRESH_ABOVE = 0.05
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,7 @@ class Terms:
     track_error: bool = False  # accumulate mean compression each iteration (error target)
     wall_friction: float | None = None  # skin-friction coefficient c_f of the walls
     chebyshev_rho: float | None = None  # Chebyshev acceleration of the Jacobi loop (Wang 2015)
+    reuse_denominators: bool = False  # a substep's later lambda passes reuse its first's
 
 
 @ti.data_oriented
@@ -93,6 +97,9 @@ class PBFSolver:
         self.ids = ti.field(ti.i32, n)
         self.scratch_ids = ti.field(ti.i32, n)
         self.lambdas = ti.field(ti.f32, n)
+        self.reuse_denominators = terms.reuse_denominators
+        if self.reuse_denominators:
+            self.denominators = ti.field(ti.f32, n)  # sum_k |grad_k C_i|^2 + epsilon
         self.density_ratio = ti.field(ti.f32, n)
         self.compression_sum = ti.field(ti.i64, ())  # fixed point: integer sums are order-free
         self.compression_peak = ti.field(ti.f32, ())  # max is order-free too
@@ -169,7 +176,7 @@ class PBFSolver:
             self.chebyshev_start()
             omega, k, last = 1.0, 0, math.inf
         for it in range(iterations):
-            self.compute_lambdas(nbrs)
+            self.compute_lambdas(nbrs, it == 0 or not self.reuse_denominators)
             can_stop = max_error is not None and used >= min_iterations
             if rho is not None or can_stop:
                 # Reading the sum is a sync and a launch: only where it is used.
@@ -348,28 +355,53 @@ class PBFSolver:
         out[self.dim + 1] = gv.norm_sqr()
         return out
 
+    @ti.func
+    def full_constraint(self, nbrs: ti.template(), i, density, grad_i):
+        """(density ratio, sum_k |grad_k C_i|^2 + epsilon) of particle i from its pair loop."""
+        acc = ti.Vector.zero(ti.f32, self.dim + 2)
+        acc[0] = density + self.self_density
+        for a in ti.static(range(self.dim)):
+            acc[1 + a] = grad_i[a]
+        acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True)
+        grad = ti.Vector.zero(ti.f32, self.dim)  # grad_i C_i
+        for a in ti.static(range(self.dim)):
+            grad[a] = acc[1 + a]
+        return acc[0], acc[self.dim + 1] + grad.norm_sqr() + self.epsilon
+
+    @ti.func
+    def reused_constraint(self, nbrs: ti.template(), i, density, grad_i):
+        """full_constraint with the denominator of the substep's first pass: a density-only
+        pair loop, ~40 % cheaper. A particle compressed past REFRESH_ABOVE has its denominator
+        recomputed: its neighbours may have come closer since (stale, it would over-push)."""
+        denominator = self.denominators[i]
+        density_now = self.pair_sum(nbrs, self.predicted, i, density + self.self_density,
+                                    self.density_term, False)
+        if density_now > 1.0 + REFRESH_ABOVE:
+            density_now, denominator = self.full_constraint(nbrs, i, density, grad_i)
+            self.denominators[i] = denominator
+        return density_now, denominator
+
     @ti.kernel
-    def compute_lambdas(self, nbrs: ti.template()):
+    def compute_lambdas(self, nbrs: ti.template(), fresh: ti.template()):
         """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11); the solids'
-        density and gradient come from the boundary."""
+        density and gradient come from the boundary. With `reuse_denominators`, only the
+        substep's first pass (`fresh`) computes every denominator."""
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
             self.compression_peak[None] = 0.0
         for i in range(self.n):
             density, grad_i = self.boundary.terms(self.predicted[i])
             self.wall_gradients[i] = grad_i
-            acc = ti.Vector.zero(ti.f32, self.dim + 2)
-            acc[0] = density + self.self_density
-            for a in ti.static(range(self.dim)):
-                acc[1 + a] = grad_i[a]
-            acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True)
-            density = acc[0]
-            grad_sq = acc[self.dim + 1]
-            for a in ti.static(range(self.dim)):
-                grad_i[a] = acc[1 + a]
+            denominator = 0.0
+            if ti.static(fresh):
+                density, denominator = self.full_constraint(nbrs, i, density, grad_i)
+                if ti.static(self.reuse_denominators):
+                    self.denominators[i] = denominator
+            else:
+                density, denominator = self.reused_constraint(nbrs, i, density, grad_i)
             constraint = ti.max(density - 1.0, 0.0)
             self.density_ratio[i] = density
-            self.lambdas[i] = -constraint / (grad_sq + grad_i.norm_sqr() + self.epsilon)
+            self.lambdas[i] = -constraint / denominator
             if ti.static(self.terms.track_error):
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
                 ti.atomic_max(self.compression_peak[None], constraint)
