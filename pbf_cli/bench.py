@@ -81,7 +81,7 @@ def bench_headline(path: str | Path, seconds: float = 1.0,
     simulated = (frames - 1) * sim.frame_dt
     return {
         "scene": str(path),
-        "settings": ",".join(f"{k}={'off' if v is None else f'{v:g}'}"
+        "settings": ",".join(f"{k}={'off' if v is None or v is False else f'{v:g}'}"
                              for k, v in overrides.items()) or "default",
         "particles": sim.n,
         "simulated_s": simulated,

@@ -234,7 +234,8 @@ def test_bench_tiny(tmp_path, write_scene):
     with open(out / "headline.csv") as f:
         heads = list(csv.DictReader(f))
     assert [h["settings"] for h in heads] == [
-        "default", "relaxation=1,chebyshev_rho=off,max_peak_error=off,min_iterations=2,cfl=0.4"]
+        "default", "relaxation=1,chebyshev_rho=off,max_peak_error=off,min_iterations=2,cfl=0.4,"
+                   "reuse_denominators=off"]
     for head in heads:
         assert float(head["wall_s_per_simulated_s"]) > 0 and float(head["simulated_s"]) > 0.05
         assert float(head["substeps_per_frame"]) >= 4  # the headline's dt <= frame / 4
