@@ -244,13 +244,16 @@ def test_coincident_particles(taichi_cpu):
     sim, stats, _ = simulate(SETTLING_2D.format(frames=15, w=0.2, h=0.2), override=pairs)
     assert stats[0]["max_density_ratio"] > 1.5
     # The projection separates a pair by about a kernel radius in one substep: h / dt. CFL
-    # stepping shrinks dt as the pair flies apart (to ~1/150 of a frame), so that speed rises to
-    # ~28 m/s (13 m/s at a fixed dt of 1/8 frame); a blow-up would be far beyond either.
+    # stepping shrinks dt as the pair flies apart (to ~1/150 of a frame), so that speed rises
+    # (14 m/s on this release's defaults, 13.6 with reuse_denominators off, 28 m/s in an
+    # earlier release); a blow-up would be far beyond any of these.
     assert max_speed(stats) < 40.0
     assert stats[-1]["mean_compression"] < 0.005
     # The Chebyshev acceleration of the default is held back while any particle is compressed
     # past 10 % (pbf.CHEBYSHEV_PEAK_BELOW): accelerating these projections threw the pairs apart
-    # at 42 m/s, against 10 m/s with plain Jacobi.
+    # at 42 m/s, against 10 m/s with plain Jacobi. So are the reused denominators: refreshed
+    # where the particle was compressed at the pass before, not where it is now, they threw the
+    # pairs at 2.6x plain Jacobi's speed (pbf.REFRESH_ABOVE).
     _, plain, _ = simulate(SETTLING_2D.format(frames=15, w=0.2, h=0.2)
                            + "    chebyshev_rho = 0.0\n", override=pairs)
     assert max_speed(stats) < 2.0 * max_speed(plain)
