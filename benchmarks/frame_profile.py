@@ -54,12 +54,16 @@ def main() -> None:
         kernel = getattr(owner, name)
 
         def run(*a, **k):
+            # The lambda pass compiles twice: a substep's first (every denominator) and the
+            # later ones (reused denominators, a density-only pair loop), timed apart.
+            label = name if name != "compute_lambdas" else (
+                "compute_lambdas (first)" if a[1] else "compute_lambdas (later)")
             ti.sync()
             t = time.perf_counter()
             result = kernel(*a, **k)
             ti.sync()
-            seconds[name] += time.perf_counter() - t
-            calls[name] += 1
+            seconds[label] += time.perf_counter() - t
+            calls[label] += 1
             return result
         setattr(owner, name, run)
 
@@ -78,9 +82,9 @@ def main() -> None:
           f"substeps per frame, {iterations / substeps:.2f} iterations per substep, "
           f"{wall / substeps * 1e3:.1f} ms per substep")
     for name, s in seconds.most_common():
-        print(f"  {name:24s} {s / substeps * 1e3:7.2f} ms/substep  {s / calls[name] * 1e3:6.2f} "
+        print(f"  {name:26s} {s / substeps * 1e3:7.2f} ms/substep  {s / calls[name] * 1e3:6.2f} "
               f"ms/call  {calls[name] / substeps:5.2f} calls/substep")
-    print(f"  {'sum':24s} {sum(seconds.values()) / substeps * 1e3:7.2f} ms/substep")
+    print(f"  {'sum':26s} {sum(seconds.values()) / substeps * 1e3:7.2f} ms/substep")
 
 
 if __name__ == "__main__":
