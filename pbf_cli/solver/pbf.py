@@ -18,6 +18,10 @@ Choices that differ from the paper, and why:
   the paper's poly6/spiky mix is `"poly6_spiky"`. With the mix, grad C is not the gradient of
   C, and a resting tank keeps boiling (README, "Kernel choice").
 - Particles are reordered by cell every substep (better locality, fixed neighbour order).
+- With `reuse_denominators` (the error target's default), only a substep's first lambda pass
+  computes sum_k |grad_k C_i|^2 + epsilon; the later ones run a density-only pair loop with it,
+  but for particles compressed past REFRESH_ABOVE. C is exact in every pass; only the Jacobi
+  step's scaling is a little stale.
 - The loops over neighbour lists are branch-free and store nothing, so LLVM vectorises them;
   W and grad W are recomputed in each pass rather than cached per pair, because a store in
   the loop keeps it scalar (README, "Performance").
