@@ -5,7 +5,7 @@ Three sections, all printed as tables and written as CSV into the output folder:
 - headline: wall seconds per simulated second of dam_break_3d from 0 to 1 s in the default
   error-target mode (0.1 % mean compression, CFL stepping; at least 4 substeps per frame:
   dt <= 5 ms), with the substeps and iterations used and the mean and max compression over the
-  frames (issue 12); beside it the previous release's default (plain Jacobi, CFL 0.4).
+  frames (issue 12); beside it the default of two releases ago (plain Jacobi, CFL 0.4).
 - scenes: the bundled benchmark scenes (configs/dam_break_3d.toml, configs/paper_2d.toml) for a
   fixed number of substeps after one warm-up frame (which compiles the kernels): ms per substep,
   particle-iterations per second, mean and max compression at the end.
@@ -36,8 +36,9 @@ DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes
 HEADLINE_SCENE = "dam_break_3d"
 # The headline's first row runs the scene in the product's error-target mode
 # (Solver.as_error_target: what a scene with no [solver] keys gets), at least 4 substeps per frame
-# (dt <= 5 ms at 50 fps); the second, these keys over it: the error target as the previous release
-# ran it by default (plain Jacobi at relaxation 1, no peak bound, CFL 0.4).
+# (dt <= 5 ms at 50 fps); the second, these keys over it: the error target as it ran by default
+# two releases ago (plain Jacobi at relaxation 1, no peak bound, CFL 0.4, every denominator
+# recomputed).
 PREVIOUS_DEFAULT = {"relaxation": 1.0, "chebyshev_rho": None, "max_peak_error": None,
                     "min_iterations": 2, "cfl": 0.4, "reuse_denominators": False}
 
