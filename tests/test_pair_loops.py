@@ -27,6 +27,22 @@ def _pairs(pos, h):
     return r, dist, near
 
 
+def _brute_force(sim, s):
+    """Over all pairs, from the solver's predicted positions in its internal (cell) order:
+    (near, W, grad W times V0, density ratio, denominators sum_k |grad_k C_i|^2 + epsilon, lambda)."""
+    model, dim = sim.model, sim.scene.dim
+    x = s.predicted.to_numpy().astype(np.float64)
+    h, V = model.h, model.rest_volume
+    r, dist, near = _pairs(x, h)
+    w = np.where(near, M.kernel_value(model.kernel, dist, dim, h), 0.0)
+    unit = np.where(near[..., None], r / np.where(near, dist, 1.0)[..., None], 0.0)
+    grad = -V * np.where(near, M.kernel_grad_mag(model.kernel, dist, dim, h), 0.0)[..., None] * unit
+    density = s.self_density + V * w.sum(1)
+    grad_sum = grad.sum(1)
+    denominators = (grad * grad).sum((1, 2)) + (grad_sum * grad_sum).sum(1) + model.epsilon
+    return near, w, grad, density, denominators, -np.maximum(density - 1.0, 0.0) / denominators
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_pair_loops_match_brute_force(taichi_cpu, dim):
     from pbf_cli.runner import Simulation
@@ -48,15 +64,8 @@ def test_pair_loops_match_brute_force(taichi_cpu, dim):
 
     s.compute_lambdas(grid.neighbours, True)
     x = s.predicted.to_numpy().astype(np.float64)  # internal (cell) order, as the solver sees it
-    h, V = model.h, model.rest_volume
-    r, dist, near = _pairs(x, h)
-    w = np.where(near, M.kernel_value(model.kernel, dist, dim, h), 0.0)
-    unit = np.where(near[..., None], r / np.where(near, dist, 1.0)[..., None], 0.0)
-    grad = -V * np.where(near, M.kernel_grad_mag(model.kernel, dist, dim, h), 0.0)[..., None] * unit
-    density = s.self_density + V * w.sum(1)
-    grad_sum = grad.sum(1)
-    lambdas = -np.maximum(density - 1.0, 0.0) / (
-        (grad * grad).sum((1, 2)) + (grad_sum * grad_sum).sum(1) + model.epsilon)
+    V = model.rest_volume
+    near, w, grad, density, _, lambdas = _brute_force(sim, s)
     assert density.mean() > 2.0  # compressed: every lambda is active
     np.testing.assert_allclose(s.density_ratio.to_numpy(), density, rtol=2e-5)
     np.testing.assert_allclose(s.lambdas.to_numpy(), lambdas, rtol=2e-4)
@@ -96,23 +105,14 @@ def test_lambda_passes_with_reused_denominators_match_brute_force(taichi_cpu, di
     spec = copy.deepcopy(spec)
     spec["solver"]["reuse_denominators"] = True
     sim = Simulation(parse_scene(to_toml(spec)))
-    s, grid, model = sim.solver, sim.solver.grid, sim.model
+    s, grid = sim.solver, sim.solver.grid
     assert s.reuse_denominators
     rng = np.random.default_rng(11)
     positions = rng.uniform(lo, hi, size=(sim.n, dim)).astype(np.float32)
     s.set_state(positions, np.zeros_like(positions))
     s.predicted.copy_from(s.positions)
     grid.build(s.predicted, s.reorder_particles)
-    x = s.predicted.to_numpy().astype(np.float64)
-    h, V = model.h, model.rest_volume
-    r, dist, near = _pairs(x, h)
-    w = np.where(near, M.kernel_value(model.kernel, dist, dim, h), 0.0)
-    unit = np.where(near[..., None], r / np.where(near, dist, 1.0)[..., None], 0.0)
-    grad = -V * np.where(near, M.kernel_grad_mag(model.kernel, dist, dim, h), 0.0)[..., None] * unit
-    density = s.self_density + V * w.sum(1)
-    grad_sum = grad.sum(1)
-    denominators = (grad * grad).sum((1, 2)) + (grad_sum * grad_sum).sum(1) + model.epsilon
-    lambdas = -np.maximum(density - 1.0, 0.0) / denominators
+    _, _, _, density, denominators, lambdas = _brute_force(sim, s)
     refreshed = density > 1.0 + REFRESH_ABOVE
     clear = np.abs(density - 1.0 - REFRESH_ABOVE) > 1e-4  # float32 cannot tell the others
     assert refreshed.any() and (~refreshed & (density > 1.0) & clear).any() if dim == 2 \
