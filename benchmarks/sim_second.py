@@ -119,6 +119,9 @@ def main() -> None:
     stripped = staging / Path(args.scene).name
     stripped.write_text("\n".join(line for line in lines
                                   if not line.strip().startswith(("iterations", "substeps"))) + "\n")
+    for entry in Path(args.scene).resolve().parent.iterdir():  # meshes, relative to the scene
+        if not (staging / entry.name).exists():
+            (staging / entry.name).symlink_to(entry)
     parsed = [parse_variant(v) for v in args.variants]
     for k, (checkout, _) in enumerate(parsed):
         shutil.copytree(checkout / "pbf_cli", staging / f"pbf_variant{k}")
