@@ -45,8 +45,10 @@ from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_
 # accelerated.
 CHEBYSHEV_BELOW = 0.05
 CHEBYSHEV_PEAK_BELOW = 0.1
-# With reused denominators, a particle compressed past this at the last pass gets its
-# denominator recomputed: the corrections that move it most are where it goes stale.
+# With reused denominators, a particle compressed past this in the current pass gets its
+# denominator recomputed: its neighbours may have closed in since the substep's first pass, and
+# a stale, too small denominator over-pushes (on the pass before, it let coincident pairs fly
+# apart at 2.6x plain Jacobi's speed: tests/test_hard_cases.py).
 REFRESH_ABOVE = 0.05
 
 
