@@ -38,7 +38,7 @@ import numpy as np
 
 HEADLINE = {"max_density_error": 0.001, "max_substeps": 256}
 SHOWN = ("cfl", "relaxation", "chebyshev_rho", "max_peak_error", "min_iterations",
-         "reuse_denominators")
+         "reuse_denominators", "coarse_correction")
 CFL_WHERE_NONE = 0.4  # aeba429 had no CFL default: the issue measured it at 0.4
 
 

@@ -82,6 +82,7 @@ def terms_for(scene: Scene):
         wall_friction=s.wall_friction.c_f if s.wall_friction else None,
         chebyshev_rho=s.chebyshev_rho,
         reuse_denominators=s.reuse_denominators,
+        coarse_correction=s.coarse_correction,
     )
 
 

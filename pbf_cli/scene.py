@@ -205,6 +205,9 @@ class Solver:
     # The lambda passes after a substep's first reuse its denominators (refreshed where a
     # particle is compressed past 5 %); False = recomputed every pass (the paper; fixed mode).
     reuse_denominators: bool = True
+    # The bulk of the compression removed on a coarse grid before each substep's Jacobi loop
+    # (solver/coarse.py); False = the loop alone (the paper; fixed mode).
+    coarse_correction: bool = True
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
     max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
     guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/guard.py)
@@ -223,7 +226,7 @@ class Solver:
         return dataclasses.replace(self, substeps=substeps, iterations=iterations,
                                    max_density_error=None, cfl=None, max_peak_error=None,
                                    chebyshev_rho=None, relaxation=FIXED_RELAXATION,
-                                   reuse_denominators=False)
+                                   reuse_denominators=False, coarse_correction=False)
 
     def as_error_target(self) -> "Solver":
         """This solver with the error target's keys as a scene with no [solver] keys gets them
@@ -231,7 +234,8 @@ class Solver:
         d = Solver()
         return dataclasses.replace(self, **{name: getattr(d, name) for name in (
             "max_density_error", "max_peak_error", "chebyshev_rho", "relaxation",
-            "min_iterations", "max_iterations", "cfl", "max_substeps", "reuse_denominators")})
+            "min_iterations", "max_iterations", "cfl", "max_substeps", "reuse_denominators",
+            "coarse_correction")})
 
     def mode(self) -> str:
         """One line for `pbf validate`, the run's log and the manifest."""
@@ -312,6 +316,8 @@ class Scene:
             del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
         if not d["solver"]["reuse_denominators"]:
             del d["solver"]["reuse_denominators"]  # likewise every pass's own (fixed mode)
+        if not d["solver"]["coarse_correction"]:
+            del d["solver"]["coarse_correction"]  # and the loop alone
         if d["output"]["surface"] is None:
             del d["output"]["surface"]
         for block in d["fluid"]["blocks"]:  # likewise a plain box block, and no obstacle
@@ -638,6 +644,7 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         min_iterations=t.int("min_iterations", 2 if fixed else 1, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         reuse_denominators=t.bool("reuse_denominators", target),
+        coarse_correction=t.bool("coarse_correction", target),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),

@@ -122,6 +122,20 @@ class Boundary:
         return x
 
     @ti.func
+    def is_solid(self, x):
+        """Whether x lies beyond a wall or inside an obstacle (now)."""
+        lo, hi = self.box_lo[None], self.box_hi[None]
+        solid = False
+        for a in ti.static(range(self.dim)):
+            if x[a] < lo[a] or x[a] > hi[a]:
+                solid = True
+        if ti.static(self.n_obstacles > 0):
+            for o in ti.static(range(self.n_obstacles)):
+                if self.sample(o, x - self.shift[o])[0] < 0.0:
+                    solid = True
+        return solid
+
+    @ti.func
     def friction(self, x, v, dt):
         if ti.static(self.use_friction):
             v = self.wall_friction(x, v, dt)

@@ -35,6 +35,7 @@ import numpy as np
 import taichi as ti
 
 from .boundary import Boundary
+from .coarse import CoarseCorrection, coarse_fits
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
 from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
@@ -65,6 +66,7 @@ class Terms:
     wall_friction: float | None = None  # skin-friction coefficient c_f of the walls
     chebyshev_rho: float | None = None  # Chebyshev acceleration of the Jacobi loop (Wang 2015)
     reuse_denominators: bool = False  # a substep's later lambda passes reuse its first's
+    coarse_correction: bool = False  # the bulk compression removed on a coarse grid first
 
 
 @ti.data_oriented
@@ -123,6 +125,11 @@ class PBFSolver:
                                  boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
                                  obstacles=obstacles)
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
+        self.coarse = None
+        extent = [b - a for a, b in zip(domain_min, domain_max)]
+        if terms.coarse_correction and coarse_fits(n, extent, model.h):
+            self.coarse = CoarseCorrection(dim, model.h, model.spacing, domain_min, extent,
+                                           self.boundary)
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
     # ------------------------------------------------------------------ state in and out
@@ -173,9 +180,16 @@ class PBFSolver:
         so the last lambda pass only measures and is not counted as an iteration. With
         `max_peak`, the target also asks that no particle be compressed by more than that. A
         loop that runs out of `iterations` has not met the target."""
+        if self.coarse is not None:
+            # the committed state's compression: the densities its last pass measured
+            self.coarse.splat(self.positions, self.density_ratio)
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
+        if self.coarse is not None:
+            self.coarse.classify()
+            self.coarse.solve()
+            self.coarse.displace(self.predicted, self.ids, self.tick)
         used, error, met = 0, -1.0, max_error is None
         rho = self.terms.chebyshev_rho
         if rho is not None:

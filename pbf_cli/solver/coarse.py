@@ -1,0 +1,142 @@
+"""A coarse-grid correction of the bulk compression, before a substep's Jacobi loop.
+
+Jacobi moves a correction one kernel radius per pass, so a compression spread over the body of
+the fluid (the state each substep starts from sits just under the error target everywhere) costs
+many passes to remove. Here it is removed first on a grid of cells of CELL_RADII kernel radii:
+
+1. the committed state's compression, per cell: C_c = max(mean over the cell's particles of
+   rho/rho0 - 1, 0), read from the densities the substep before measured (no extra pair pass);
+2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in cells with too few particles: air; a wall,
+   the pusher's or an obstacle's cell, is no neighbour: no flux through it);
+3. every predicted position moved by -grad phi of phi's multilinear interpolant, and put back
+   where the boundary admits it.
+
+The loop after it is the same loop to the same target: the grid only gives it a better start.
+Sums are integer (fixed point), so the result is the same on any thread count.
+"""
+
+import math
+
+import taichi as ti
+
+CELL_RADII = 2  # coarse cell edge, in kernel radii h
+SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
+FLUID_FILL = 0.75  # a cell with fewer particles than this fraction of its rest count is air
+FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
+MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without it
+
+
+def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
+    cell = CELL_RADII * h
+    return tuple(max(int(math.ceil(e / cell)), 1) for e in domain_extent)
+
+
+def coarse_fits(n: int, domain_extent, h: float) -> bool:
+    """Whether the coarse grid is small next to the particles (its memory and sweeps)."""
+    return math.prod(coarse_shape(domain_extent, h)) <= MAX_CELLS_PER_PARTICLE * max(n, 1)
+
+
+@ti.data_oriented
+class CoarseCorrection:
+    def __init__(self, dim: int, h: float, spacing: float, origin, extent, boundary):
+        self.dim = dim
+        self.cell = float(CELL_RADII * h)
+        self.origin = [float(o) for o in origin]
+        self.shape = coarse_shape(extent, h)
+        self.fill = int(math.ceil(FLUID_FILL * (self.cell / spacing) ** dim))
+        self.boundary = boundary
+        self.count = ti.field(ti.i32, self.shape)
+        self.total = ti.field(ti.i64, self.shape)
+        self.kind = ti.field(ti.i32, self.shape)  # 0 air, 1 fluid, 2 solid
+        self.source = ti.field(ti.f32, self.shape)  # C h_c^2
+        self.phi = ti.field(ti.f32, self.shape)
+        self.phi_next = ti.field(ti.f32, self.shape)
+
+    @ti.func
+    def cell_of(self, x):
+        c = ti.Vector.zero(ti.i32, self.dim)
+        for a in ti.static(range(self.dim)):
+            c[a] = ti.min(ti.max(ti.cast(ti.floor((x[a] - self.origin[a]) / self.cell), ti.i32),
+                                 0), self.shape[a] - 1)
+        return c
+
+    @ti.kernel
+    def splat(self, positions: ti.template(), density_ratio: ti.template()):
+        """Particles and the sum of rho/rho0 - 1 per cell (integer: order-free)."""
+        for c in ti.grouped(self.count):
+            self.count[c] = 0
+            self.total[c] = 0
+        for i in positions:
+            c = self.cell_of(positions[i])
+            ti.atomic_add(self.count[c], 1)
+            ti.atomic_add(self.total[c], ti.cast((density_ratio[i] - 1.0) * FIXED_POINT, ti.i64))
+
+    @ti.kernel
+    def classify(self):
+        """Air, fluid or solid (centre outside the walls or inside an obstacle), and C h_c^2."""
+        for c in ti.grouped(self.count):
+            centre = ti.Vector.zero(ti.f32, self.dim)
+            for a in ti.static(range(self.dim)):
+                centre[a] = self.origin[a] + (c[a] + 0.5) * self.cell
+            kind = 0
+            if self.count[c] >= self.fill:
+                kind = 1
+            if self.boundary.is_solid(centre):
+                kind = 2
+            mean = ti.cast(self.total[c], ti.f32) / (FIXED_POINT * ti.max(self.count[c], 1))
+            self.kind[c] = kind
+            self.source[c] = ti.select(kind == 1, ti.max(mean, 0.0), 0.0) * self.cell * self.cell
+            self.phi[c] = 0.0
+
+    @ti.func
+    def sweep(self, src: ti.template(), dst: ti.template()):
+        for c in ti.grouped(src):
+            value = 0.0
+            if self.kind[c] == 1:
+                acc, n = 0.0, 0
+                for a in ti.static(range(self.dim)):
+                    for sign in ti.static((-1, 1)):
+                        nb = c
+                        nb[a] += sign
+                        if 0 <= nb[a] < self.shape[a]:
+                            if self.kind[nb] != 2:  # air counts with phi = 0
+                                acc += src[nb]
+                                n += 1
+                value = (acc + self.source[c]) / ti.max(n, 1)
+            dst[c] = value
+
+    @ti.kernel
+    def solve(self):
+        """SWEEPS Jacobi sweeps of lap(phi) = -C, in one launch (phi, phi_next in turn)."""
+        for _ in ti.static(range(SWEEPS // 2)):
+            self.sweep(self.phi, self.phi_next)
+            self.sweep(self.phi_next, self.phi)
+
+    @ti.func
+    def gradient(self, x):
+        """grad of phi's multilinear interpolant between cell centres (edge cells repeated)."""
+        u = ti.Vector.zero(ti.f32, self.dim)
+        base = ti.Vector.zero(ti.i32, self.dim)
+        for a in ti.static(range(self.dim)):
+            t = (x[a] - self.origin[a]) / self.cell - 0.5
+            base[a] = ti.min(ti.max(ti.cast(ti.floor(t), ti.i32), -1), self.shape[a] - 1)
+            u[a] = t - base[a]
+        grad = ti.Vector.zero(ti.f32, self.dim)
+        for corner in ti.static(ti.grouped(ti.ndrange(*([2] * self.dim)))):
+            c = base + corner
+            for a in ti.static(range(self.dim)):
+                c[a] = ti.min(ti.max(c[a], 0), self.shape[a] - 1)
+            value = self.phi[c]
+            for a in ti.static(range(self.dim)):
+                term = value * (1.0 if corner[a] else -1.0) / self.cell
+                for b in ti.static(range(self.dim)):
+                    if ti.static(b != a):
+                        term *= u[b] if corner[b] else 1.0 - u[b]
+                grad[a] += term
+        return grad
+
+    @ti.kernel
+    def displace(self, predicted: ti.template(), ids: ti.template(), tick: ti.u32):
+        for i in predicted:
+            x = predicted[i] - self.gradient(predicted[i])
+            predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)
