@@ -38,9 +38,10 @@ HEADLINE_SCENE = "dam_break_3d"
 # (Solver.as_error_target: what a scene with no [solver] keys gets), at least 4 substeps per frame
 # (dt <= 5 ms at 50 fps); the second, these keys over it: the error target as it ran by default
 # two releases ago (plain Jacobi at relaxation 1, no peak bound, CFL 0.4, every denominator
-# recomputed).
+# recomputed, no coarse step).
 PREVIOUS_DEFAULT = {"relaxation": 1.0, "chebyshev_rho": None, "max_peak_error": None,
-                    "min_iterations": 2, "cfl": 0.4, "reuse_denominators": False}
+                    "min_iterations": 2, "cfl": 0.4, "reuse_denominators": False,
+                    "coarse_correction": False}
 
 
 # --------------------------------------------------------------------------- the headline

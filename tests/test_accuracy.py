@@ -88,12 +88,14 @@ def test_a_met_target_counts_only_the_corrections_applied(taichi_cpu):
     """A target met at once stops after min_iterations corrections and reports exactly that:
     the lambda pass that only measured the error is not an iteration."""
     # Two iterations compress this column by ~7 %: the guard would stop both runs (off here).
-    # Plain Jacobi at relaxation 1 and no peak bound, as fixed mode: the same two corrections.
+    # Plain Jacobi at relaxation 1, no peak bound and no coarse step, as fixed mode: the same
+    # two corrections.
     _, loose = run_frames(COLUMN_2D.format(solver="max_density_error = 0.5\n"
                                                    "    min_iterations = 2\n    guard = false\n"
                                                    "    relaxation = 1.0\n    chebyshev_rho = 0.0\n"
                                                    "    max_peak_error = 1.0\n    cfl = 0.4\n"
-                                                   "    reuse_denominators = false"))
+                                                   "    reuse_denominators = false\n"
+                                                   "    coarse_correction = false"))
     _, fixed = run_frames(COLUMN_2D.format(solver="iterations = 2\n    cfl = 0.4\n"
                                                    "    guard = false"))
     assert [s["iterations"] for s in loose] == [2.0] * len(loose)
@@ -235,7 +237,7 @@ def test_bench_tiny(tmp_path, write_scene):
         heads = list(csv.DictReader(f))
     assert [h["settings"] for h in heads] == [
         "default", "relaxation=1,chebyshev_rho=off,max_peak_error=off,min_iterations=2,cfl=0.4,"
-                   "reuse_denominators=off"]
+                   "reuse_denominators=off,coarse_correction=off"]
     for head in heads:
         assert float(head["wall_s_per_simulated_s"]) > 0 and float(head["simulated_s"]) > 0.05
         assert float(head["substeps_per_frame"]) >= 4  # the headline's dt <= frame / 4

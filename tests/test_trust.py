@@ -136,6 +136,13 @@ def test_explicit_keys_choose_the_mode():
     assert "reuse_denominators" in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
     assert "reuse_denominators" not in parse_scene(tank_toml("2d", "iterations = 4")).to_dict()[
         "solver"]
+    # So does the coarse-grid correction before each substep's loop (solver/coarse.py).
+    assert default.coarse_correction and not fixed.coarse_correction
+    assert not solver("coarse_correction = false").coarse_correction
+    assert solver("iterations = 4\ncoarse_correction = true").coarse_correction
+    assert "coarse_correction" in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
+    assert "coarse_correction" not in parse_scene(tank_toml("2d", "iterations = 4")).to_dict()[
+        "solver"]
 
 
 # --------------------------------------------------------------------------- refused, stopped

@@ -4,10 +4,11 @@ Jacobi moves a correction one kernel radius per pass, so a compression spread ov
 the fluid (the state each substep starts from sits just under the error target everywhere) costs
 many passes to remove. Here it is removed first on a grid of cells of CELL_RADII kernel radii:
 
-1. the committed state's compression, per cell: C_c = max(mean over the cell's particles of
-   rho/rho0 - 1, 0), read from the densities the substep before measured (no extra pair pass);
-2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in cells with too few particles: air; a wall,
-   the pusher's or an obstacle's cell, is no neighbour: no flux through it);
+1. the committed state's compression, per cell: C_c = the mean over the cell's particles of
+   rho/rho0 - 1, within [0, CELL_COMPRESSION_CAP], read from the densities the substep before measured (no extra pair pass);
+2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in air: cells with few, under-dense
+   particles; a cell whose centre is beyond a wall, the pusher or inside an obstacle is no
+   neighbour: no flux through it);
 3. every predicted position moved by -grad phi of phi's multilinear interpolant, and put back
    where the boundary admits it.
 
@@ -21,9 +22,18 @@ import taichi as ti
 
 CELL_RADII = 2  # coarse cell edge, in kernel radii h
 SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
-FLUID_FILL = 0.75  # a cell with fewer particles than this fraction of its rest count is air
+# A cell is air (phi = 0: the free surface) when it holds fewer particles than this fraction of
+# its rest count and they are under-dense on average by more than AIR_BELOW: a cell that a wall
+# or an obstacle cuts holds fewer particles, but at rest density, and as air it would draw the
+# fluid into the solid's corners.
+FLUID_FILL = 0.75
+AIR_BELOW = 0.02
 FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
 MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without it
+# A cell's compression counts up to this: the grid is for the bulk near rest, and a pile-up far
+# from it (every particle in one cell: tests/test_hard_cases.py) is left to the Jacobi loop,
+# where a full-strength coarse push flung it apart.
+CELL_COMPRESSION_CAP = 0.05
 
 
 def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
@@ -78,14 +88,14 @@ class CoarseCorrection:
             centre = ti.Vector.zero(ti.f32, self.dim)
             for a in ti.static(range(self.dim)):
                 centre[a] = self.origin[a] + (c[a] + 0.5) * self.cell
+            mean = ti.cast(self.total[c], ti.f32) / (FIXED_POINT * ti.max(self.count[c], 1))
             kind = 0
-            if self.count[c] >= self.fill:
+            if self.count[c] >= self.fill or (self.count[c] > 0 and mean >= -AIR_BELOW):
                 kind = 1
             if self.boundary.is_solid(centre):
                 kind = 2
-            mean = ti.cast(self.total[c], ti.f32) / (FIXED_POINT * ti.max(self.count[c], 1))
             self.kind[c] = kind
-            self.source[c] = ti.select(kind == 1, ti.max(mean, 0.0), 0.0) * self.cell * self.cell
+            self.source[c] = ti.select(kind == 1, ti.min(ti.max(mean, 0.0), CELL_COMPRESSION_CAP), 0.0) * self.cell * self.cell
             self.phi[c] = 0.0
 
     @ti.func

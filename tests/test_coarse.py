@@ -1,0 +1,169 @@
+"""The coarse-grid correction before each substep's Jacobi loop (solver/coarse.py).
+
+Its potential and the displacement it gives are compared with a NumPy twin of the same rules
+(cells of CELL_RADII h, air / fluid / solid, the cap, Jacobi sweeps, the gradient of the
+multilinear interpolant); an uncompressed state is left exactly where it is; a compressed one
+comes out of the step less compressed; and a default-mode run is the same bytes on 1 and 2
+threads (the cell sums are integers).
+"""
+
+import copy
+
+import numpy as np
+import pytest
+
+from batch_helpers import pbf, same_frames, spawn, write_scene
+from pbf_cli.scene import parse_scene
+from pbf_cli.solver import coarse as C
+from tiny_scenes import PLAIN_2D, TINY_3D, to_toml
+
+
+def default_mode(spec):
+    """The spec as a user who writes no error-target keys runs it (coarse step on)."""
+    spec = copy.deepcopy(spec)
+    for key in ("iterations", "substeps"):
+        spec["solver"].pop(key, None)
+    return spec
+
+
+def numpy_phi(x, density, origin, cell, shape, fill, solid):
+    """The potential by the module's rules, in float64."""
+    dim = len(shape)
+    c = np.clip(np.floor((x - origin) / cell).astype(int), 0, np.array(shape) - 1)
+    flat = np.ravel_multi_index(c.T, shape)
+    count = np.bincount(flat, minlength=np.prod(shape)).reshape(shape)
+    total = np.bincount(flat, density - 1.0, minlength=np.prod(shape)).reshape(shape)
+    mean = total / np.maximum(count, 1)
+    fluid = (count >= fill) | ((count > 0) & (mean >= -C.AIR_BELOW))
+    fluid &= ~solid
+    source = np.where(fluid, np.clip(mean, 0.0, C.CELL_COMPRESSION_CAP), 0.0) * cell * cell
+    phi = np.zeros(shape)
+    for _ in range(C.SWEEPS // 2 * 2):
+        acc, n = np.zeros(shape), np.zeros(shape)
+        for a in range(dim):
+            for sign in (-1, 1):
+                shifted = np.roll(phi, -sign, axis=a)
+                open_ = np.roll(~solid, -sign, axis=a)
+                edge = [slice(None)] * dim
+                edge[a] = -1 if sign == 1 else 0
+                open_[tuple(edge)] = False
+                acc += np.where(open_, shifted, 0.0)
+                n += open_
+        phi = np.where(fluid, (acc + source) / np.maximum(n, 1), 0.0)
+    return phi
+
+
+def numpy_gradient(x, phi, origin, cell):
+    shape = np.array(phi.shape)
+    dim = len(shape)
+    u = (x - origin) / cell - 0.5
+    base = np.clip(np.floor(u).astype(int), -1, shape - 1)
+    f = u - base
+    grad = np.zeros_like(x)
+    for corner in np.ndindex(*([2] * dim)):
+        idx = tuple(np.clip(base[:, a] + corner[a], 0, shape[a] - 1) for a in range(dim))
+        value = phi[idx]
+        for a in range(dim):
+            term = value * (1.0 if corner[a] else -1.0) / cell
+            for b in range(dim):
+                if b != a:
+                    term = term * (f[:, b] if corner[b] else 1.0 - f[:, b])
+            grad[:, a] += term
+    return grad
+
+
+@pytest.mark.parametrize("spec", [PLAIN_2D, TINY_3D], ids=["2d", "3d"])
+def test_coarse_step_matches_numpy(taichi_cpu, spec):
+    from pbf_cli.runner import Simulation
+
+    sim = Simulation(parse_scene(to_toml(default_mode(spec))))
+    s, dim = sim.solver, sim.scene.dim
+    coarse = s.coarse
+    assert coarse is not None
+    rng = np.random.default_rng(3)
+    x = s.positions.to_numpy().astype(np.float64)
+    x += rng.uniform(-0.2, 0.2, x.shape) * sim.layout.spacing
+    x = np.clip(x, 0.5 * sim.layout.spacing, None)
+    # compressed at depth, under-dense near the surface, with particle-level noise
+    top = x[:, 1].max()
+    density = 1.0 + 0.03 * (1.0 - x[:, 1] / top) - 0.01 + rng.normal(0, 0.005, len(x))
+    s.set_state(x.astype(np.float32), np.zeros_like(x, dtype=np.float32))
+    s.density_ratio.from_numpy(density.astype(np.float32))
+    s.predicted.copy_from(s.positions)
+    coarse.splat(s.positions, s.density_ratio)
+    coarse.classify()
+    coarse.solve()
+
+    origin, cell = np.array(coarse.origin), coarse.cell
+    centres = np.stack(np.meshgrid(*[origin[a] + (np.arange(n) + 0.5) * cell
+                                     for a, n in enumerate(coarse.shape)], indexing="ij"), -1)
+    hi = np.array(sim.scene.domain.max)
+    solid = ((centres < np.array(sim.scene.domain.min)) | (centres > hi)).any(-1)
+    phi = numpy_phi(x, density, origin, cell, coarse.shape, coarse.fill, solid)
+    assert phi.max() > 1e-3 * cell * cell * 0.01  # a real potential, not zeros
+    np.testing.assert_allclose(coarse.phi.to_numpy(), phi, rtol=1e-4, atol=1e-6 * phi.max())
+    assert (coarse.kind.to_numpy() == 0).any() and (coarse.kind.to_numpy() == 1).any()
+
+    coarse.displace(s.predicted, s.ids, s.tick)
+    moved = s.predicted.to_numpy() - s.positions.to_numpy()
+    expected = -numpy_gradient(s.positions.to_numpy().astype(np.float64), phi, origin, cell)
+    # away from the walls, where the projection leaves the move alone
+    free = (np.abs(s.positions.to_numpy() - sim.layout.spacing) > sim.layout.spacing).all(1)
+    free &= (np.abs(s.positions.to_numpy() - hi) > sim.layout.spacing).all(1)
+    assert free.sum() > 20
+    np.testing.assert_allclose(moved[free], expected[free], rtol=2e-3,
+                               atol=2e-3 * np.abs(expected).max())
+    assert np.abs(moved).max() > 1e-4 * sim.layout.spacing
+
+
+def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):
+    from pbf_cli.runner import Simulation
+
+    sim = Simulation(parse_scene(to_toml(default_mode(PLAIN_2D))))
+    s = sim.solver
+    s.density_ratio.from_numpy(np.full(sim.n, 0.999, np.float32))
+    s.predicted.copy_from(s.positions)
+    s.coarse.splat(s.positions, s.density_ratio)
+    s.coarse.classify()
+    s.coarse.solve()
+    s.coarse.displace(s.predicted, s.ids, s.tick)
+    assert np.array_equal(s.predicted.to_numpy(), s.positions.to_numpy())
+
+
+def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
+    """Squeezed 2 % along y (every layer closer), the layer's densities measured, one coarse
+    step: the mean compression the next lambda pass measures is lower."""
+    from pbf_cli.runner import Simulation
+
+    sim = Simulation(parse_scene(to_toml(default_mode(PLAIN_2D))))
+    s = sim.solver
+    x = s.positions.to_numpy()
+    x[:, 1] *= 0.98
+    s.set_state(x, np.zeros_like(x))
+    s.predicted.copy_from(s.positions)
+    s.grid.build(s.predicted, s.reorder_particles)
+    s.compute_lambdas(s.grid.neighbours, True)
+    before = s.compression_sum[None] * 1e-9 / s.n
+    assert before > 0.005
+    s.coarse.splat(s.predicted, s.density_ratio)
+    s.coarse.classify()
+    s.coarse.solve()
+    s.coarse.displace(s.predicted, s.ids, s.tick)
+    s.compute_lambdas(s.grid.neighbours, True)
+    after = s.compression_sum[None] * 1e-9 / s.n
+    assert after < 0.8 * before, (before, after)
+
+
+def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
+    spec = default_mode(PLAIN_2D)
+    spec["scene"]["frames"] = 8
+    path = write_scene(tmp_path / "scene.toml", spec)
+    proc = spawn("run", path, "--out", tmp_path / "one", "--threads", "1", "--quiet")
+    r = pbf("run", path, "--out", tmp_path / "two", "--threads", "2", "--quiet")
+    assert r.exit_code == 0, r.output
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    manifest = (tmp_path / "two" / "manifest.json").read_text()
+    assert '"coarse_correction": true' in manifest
+    assert len(list((tmp_path / "two").glob("*.ply"))) >= 8
+    assert same_frames(tmp_path / "one", tmp_path / "two") == []
