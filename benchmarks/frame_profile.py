@@ -22,6 +22,7 @@ SOLVER_KERNELS = ("predict_positions", "reorder_by_cell", "compute_lambdas",
                   "apply_position_deltas", "chebyshev_start", "update_velocities",
                   "commit_positions", "measure_max_speed_sq", "compute_densities")
 GRID_KERNELS = ("count_cell_keys", "sort_into_cells", "find_neighbours")
+COARSE_KERNELS = ("splat", "classify", "solve", "displace")  # solver/coarse.py, when on
 
 
 def main() -> None:
@@ -71,6 +72,9 @@ def main() -> None:
         timed(sim.solver, name)
     for name in GRID_KERNELS:
         timed(sim.solver.grid, name)
+    if sim.solver.coarse is not None:
+        for name in COARSE_KERNELS:
+            timed(sim.solver.coarse, name)
     substeps = iterations = 0
     t = time.perf_counter()
     for _ in range(first, last):

@@ -136,6 +136,16 @@ class Boundary:
         return solid
 
     @ti.func
+    def near_obstacle(self, x, reach):
+        """Whether an obstacle's surface is within `reach` of x (now); False without obstacles."""
+        near = False
+        if ti.static(self.n_obstacles > 0):
+            for o in ti.static(range(self.n_obstacles)):
+                if self.sample(o, x - self.shift[o])[0] < reach:
+                    near = True
+        return near
+
+    @ti.func
     def friction(self, x, v, dt):
         if ti.static(self.use_friction):
             v = self.wall_friction(x, v, dt)

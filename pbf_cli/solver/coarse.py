@@ -9,8 +9,9 @@ many passes to remove. Here it is removed first on a grid of cells of CELL_RADII
 2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in air: cells with few, under-dense
    particles; a cell whose centre is beyond a wall, the pusher or inside an obstacle is no
    neighbour: no flux through it);
-3. every predicted position moved by -grad phi of phi's multilinear interpolant, and put back
-   where the boundary admits it.
+3. every predicted position moved by -grad phi of phi's multilinear interpolant (phi carried
+   into solid cells from their open neighbours: no flux), and put back where the boundary
+   admits it; but for particles within a cell of an obstacle, which the grid does not resolve.
 
 The loop after it is the same loop to the same target: the grid only gives it a better start.
 Sums are integer (fixed point), so the result is the same on any thread count.
@@ -116,11 +117,34 @@ class CoarseCorrection:
             dst[c] = value
 
     @ti.kernel
-    def solve(self):
-        """SWEEPS Jacobi sweeps of lap(phi) = -C, in one launch (phi, phi_next in turn)."""
-        for _ in ti.static(range(SWEEPS // 2)):
-            self.sweep(self.phi, self.phi_next)
-            self.sweep(self.phi_next, self.phi)
+    def sweep_twice(self):
+        """Two Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi). A kernel of all SWEEPS,
+        unrolled, took seconds to compile in every scene."""
+        self.sweep(self.phi, self.phi_next)
+        self.sweep(self.phi_next, self.phi)
+
+    @ti.kernel
+    def extend_into_solids(self):
+        """A solid cell takes the mean phi of its open neighbours, so that the interpolated
+        gradient has no part into the solid (no flux; with phi = 0 there, it pushed the fluid
+        into an obstacle and left it compressed against it: tests/test_obstacles.py)."""
+        for c in ti.grouped(self.phi):
+            if self.kind[c] == 2:
+                acc, n = 0.0, 0
+                for a in ti.static(range(self.dim)):
+                    for sign in ti.static((-1, 1)):
+                        nb = c
+                        nb[a] += sign
+                        if 0 <= nb[a] < self.shape[a]:
+                            if self.kind[nb] != 2:
+                                acc += self.phi[nb]
+                                n += 1
+                self.phi[c] = acc / ti.max(n, 1)
+
+    def solve(self) -> None:
+        for _ in range(SWEEPS // 2):
+            self.sweep_twice()
+        self.extend_into_solids()
 
     @ti.func
     def gradient(self, x):
@@ -147,6 +171,10 @@ class CoarseCorrection:
 
     @ti.kernel
     def displace(self, predicted: ti.template(), ids: ti.template(), tick: ti.u32):
+        """x -= grad phi, but within a cell of an obstacle, whose shape cells of 2h do not
+        resolve: there the move is left to the Jacobi loop (the coarse push slid particles
+        round a box's corners, inside its contact distance: tests/test_obstacles.py)."""
         for i in predicted:
-            x = predicted[i] - self.gradient(predicted[i])
-            predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)
+            if not self.boundary.near_obstacle(predicted[i], self.cell):
+                x = predicted[i] - self.gradient(predicted[i])
+                predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)

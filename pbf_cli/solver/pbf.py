@@ -22,6 +22,9 @@ Choices that differ from the paper, and why:
   computes sum_k |grad_k C_i|^2 + epsilon; the later ones run a density-only pair loop with it,
   but for particles compressed past REFRESH_ABOVE. C is exact in every pass; only the Jacobi
   step's scaling is a little stale.
+- With `coarse_correction` (the error target's default), the bulk of the compression is
+  removed on a coarse grid before each substep's Jacobi loop (coarse.py); the loop then meets
+  the same target from a better start.
 - The loops over neighbour lists are branch-free and store nothing, so LLVM vectorises them;
   W and grad W are recomputed in each pass rather than cached per pair, because a store in
   the loop keeps it scalar (README, "Performance").
@@ -179,7 +182,9 @@ class PBFSolver:
         loop stops once at least `min_iterations` corrections are applied and the error is met,
         so the last lambda pass only measures and is not counted as an iteration. With
         `max_peak`, the target also asks that no particle be compressed by more than that. A
-        loop that runs out of `iterations` has not met the target."""
+        loop that runs out of `iterations` has not met the target. With the coarse correction,
+        the prediction is first moved by the coarse grid's solve of the committed state's bulk
+        compression."""
         if self.coarse is not None:
             # the committed state's compression: the densities its last pass measured
             self.coarse.splat(self.positions, self.density_ratio)
