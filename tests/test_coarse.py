@@ -106,7 +106,7 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec):
 
     coarse.displace(s.predicted, s.ids, s.tick)
     moved = s.predicted.to_numpy() - s.positions.to_numpy()
-    expected = -numpy_gradient(s.positions.to_numpy().astype(np.float64), phi, origin, cell)
+    expected = -C.STRENGTH * numpy_gradient(s.positions.to_numpy().astype(np.float64), phi, origin, cell)
     # away from the walls, where the projection leaves the move alone
     free = (np.abs(s.positions.to_numpy() - sim.layout.spacing) > sim.layout.spacing).all(1)
     free &= (np.abs(s.positions.to_numpy() - hi) > sim.layout.spacing).all(1)

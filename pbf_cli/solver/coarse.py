@@ -5,13 +5,15 @@ the fluid (the state each substep starts from sits just under the error target e
 many passes to remove. Here it is removed first on a grid of cells of CELL_RADII kernel radii:
 
 1. the committed state's compression, per cell: C_c = the mean over the cell's particles of
-   rho/rho0 - 1, within [0, CELL_COMPRESSION_CAP], read from the densities the substep before measured (no extra pair pass);
+   rho/rho0 - 1, within [0, CELL_COMPRESSION_CAP], from the densities the substep before
+   measured (no extra pair pass);
 2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in air: cells with few, under-dense
    particles; a cell whose centre is beyond a wall, the pusher or inside an obstacle is no
    neighbour: no flux through it);
-3. every predicted position moved by -grad phi of phi's multilinear interpolant (phi carried
-   into solid cells from their open neighbours: no flux), and put back where the boundary
-   admits it; but for particles within a cell of an obstacle, which the grid does not resolve.
+3. every predicted position moved by STRENGTH x -grad phi of phi's multilinear interpolant
+   (phi carried into solid cells from their open neighbours: no flux), and put back where the
+   boundary admits it; but for particles within a cell of an obstacle, which the grid does
+   not resolve.
 
 The loop after it is the same loop to the same target: the grid only gives it a better start.
 Sums are integer (fixed point), so the result is the same on any thread count.
@@ -35,6 +37,11 @@ MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without 
 # from it (every particle in one cell: tests/test_hard_cases.py) is left to the Jacobi loop,
 # where a full-strength coarse push flung it apart.
 CELL_COMPRESSION_CAP = 0.05
+# The fraction of -grad phi applied. The full move over-corrects: in the headline second
+# (benchmarks/sim_second.py, one paired run) it left the fluid at 0.052 % mean compression, well
+# under the 0.1 % target, and fast enough for 6.9 substeps per frame where the loop alone needs
+# 6.5; half of it ran 3 % faster than the full move (0.75 of it: 3 %), at 6.4 substeps.
+STRENGTH = 0.5
 
 
 def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
@@ -171,10 +178,10 @@ class CoarseCorrection:
 
     @ti.kernel
     def displace(self, predicted: ti.template(), ids: ti.template(), tick: ti.u32):
-        """x -= grad phi, but within a cell of an obstacle, whose shape cells of 2h do not
+        """x -= STRENGTH grad phi, but within a cell of an obstacle, whose shape cells of 2h do not
         resolve: there the move is left to the Jacobi loop (the coarse push slid particles
         round a box's corners, inside its contact distance: tests/test_obstacles.py)."""
         for i in predicted:
             if not self.boundary.near_obstacle(predicted[i], self.cell):
-                x = predicted[i] - self.gradient(predicted[i])
+                x = predicted[i] - STRENGTH * self.gradient(predicted[i])
                 predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)
