@@ -2,7 +2,8 @@
 
 Its potential and the displacement it gives are compared with a NumPy twin of the same rules
 (cells of CELL_RADII h, air / fluid / solid, the cap, Jacobi sweeps, the gradient of the
-multilinear interpolant); an uncompressed state is left exactly where it is; a compressed one
+multilinear interpolant); an uncompressed state skips the sweeps and is left exactly where it
+is; a compressed one
 comes out of the step less compressed; and a default-mode run is the same bytes on 1 and 2
 threads (the cell sums are integers).
 """
@@ -92,7 +93,7 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec):
     s.predicted.copy_from(s.positions)
     coarse.splat(s.positions, s.density_ratio)
     coarse.classify()
-    coarse.solve()
+    assert coarse.solve()
 
     origin, cell = np.array(coarse.origin), coarse.cell
     centres = np.stack(np.meshgrid(*[origin[a] + (np.arange(n) + 0.5) * cell
@@ -125,8 +126,9 @@ def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):
     s.predicted.copy_from(s.positions)
     s.coarse.splat(s.positions, s.density_ratio)
     s.coarse.classify()
-    s.coarse.solve()
-    s.coarse.displace(s.predicted, s.ids, s.tick)
+    assert not s.coarse.solve()  # no compressed cell: no sweeps, and step() does not move
+    assert not s.coarse.phi.to_numpy().any()
+    s.coarse.displace(s.predicted, s.ids, s.tick)  # nor would the move with phi = 0
     assert np.array_equal(s.predicted.to_numpy(), s.positions.to_numpy())
 
 
@@ -147,7 +149,7 @@ def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
     assert before > 0.005
     s.coarse.splat(s.predicted, s.density_ratio)
     s.coarse.classify()
-    s.coarse.solve()
+    assert s.coarse.solve()
     s.coarse.displace(s.predicted, s.ids, s.tick)
     s.compute_lambdas(s.grid.neighbours, True)
     after = s.compression_sum[None] * 1e-9 / s.n

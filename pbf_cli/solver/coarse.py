@@ -25,6 +25,7 @@ import taichi as ti
 
 CELL_RADII = 2  # coarse cell edge, in kernel radii h
 SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
+SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS
 # A cell is air (phi = 0: the free surface) when it holds fewer particles than this fraction of
 # its rest count and they are under-dense on average by more than AIR_BELOW: a cell that a wall
 # or an obstacle cuts holds fewer particles, but at rest density, and as air it would draw the
@@ -69,6 +70,12 @@ class CoarseCorrection:
         self.source = ti.field(ti.f32, self.shape)  # C h_c^2
         self.phi = ti.field(ti.f32, self.shape)
         self.phi_next = ti.field(ti.f32, self.shape)
+        # The fluid cells, listed: the sweeps visit only them (most of a domain is air). Their
+        # order follows the threads, but a Jacobi sweep reads only the sweep before, so the
+        # result does not.
+        self.fluid_cells = ti.Vector.field(dim, ti.i32, math.prod(self.shape))
+        self.n_fluid = ti.field(ti.i32, ())
+        self.has_source = ti.field(ti.i32, ())  # any cell compressed (max: order-free)
 
     @ti.func
     def cell_of(self, x):
@@ -91,7 +98,10 @@ class CoarseCorrection:
 
     @ti.kernel
     def classify(self):
-        """Air, fluid or solid (centre outside the walls or inside an obstacle), and C h_c^2."""
+        """Air, fluid or solid (centre outside the walls or inside an obstacle), C h_c^2, and
+        the list of fluid cells."""
+        self.n_fluid[None] = 0
+        self.has_source[None] = 0
         for c in ti.grouped(self.count):
             centre = ti.Vector.zero(ti.f32, self.dim)
             for a in ti.static(range(self.dim)):
@@ -103,32 +113,38 @@ class CoarseCorrection:
             if self.boundary.is_solid(centre):
                 kind = 2
             self.kind[c] = kind
-            self.source[c] = ti.select(kind == 1, ti.min(ti.max(mean, 0.0), CELL_COMPRESSION_CAP), 0.0) * self.cell * self.cell
+            source = ti.select(kind == 1, ti.min(ti.max(mean, 0.0), CELL_COMPRESSION_CAP), 0.0)
+            self.source[c] = source * self.cell * self.cell
             self.phi[c] = 0.0
+            self.phi_next[c] = 0.0
+            if kind == 1:
+                self.fluid_cells[ti.atomic_add(self.n_fluid[None], 1)] = c
+                if source > 0.0:
+                    ti.atomic_max(self.has_source[None], 1)
 
     @ti.func
     def sweep(self, src: ti.template(), dst: ti.template()):
-        for c in ti.grouped(src):
-            value = 0.0
-            if self.kind[c] == 1:
-                acc, n = 0.0, 0
-                for a in ti.static(range(self.dim)):
-                    for sign in ti.static((-1, 1)):
-                        nb = c
-                        nb[a] += sign
-                        if 0 <= nb[a] < self.shape[a]:
-                            if self.kind[nb] != 2:  # air counts with phi = 0
-                                acc += src[nb]
-                                n += 1
-                value = (acc + self.source[c]) / ti.max(n, 1)
-            dst[c] = value
+        """One Jacobi sweep over the fluid cells (air and solid cells stay 0 in both)."""
+        for k in range(self.n_fluid[None]):
+            c = self.fluid_cells[k]
+            acc, n = 0.0, 0
+            for a in ti.static(range(self.dim)):
+                for sign in ti.static((-1, 1)):
+                    nb = c
+                    nb[a] += sign
+                    if 0 <= nb[a] < self.shape[a]:
+                        if self.kind[nb] != 2:  # air counts with phi = 0
+                            acc += src[nb]
+                            n += 1
+            dst[c] = (acc + self.source[c]) / ti.max(n, 1)
 
     @ti.kernel
-    def sweep_twice(self):
-        """Two Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi). A kernel of all SWEEPS,
-        unrolled, took seconds to compile in every scene."""
-        self.sweep(self.phi, self.phi_next)
-        self.sweep(self.phi_next, self.phi)
+    def sweep_some(self):
+        """SWEEPS_PER_LAUNCH Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi ...). A
+        kernel of all SWEEPS, unrolled, took seconds to compile in every scene."""
+        for _ in ti.static(range(SWEEPS_PER_LAUNCH // 2)):
+            self.sweep(self.phi, self.phi_next)
+            self.sweep(self.phi_next, self.phi)
 
     @ti.kernel
     def extend_into_solids(self):
@@ -148,10 +164,16 @@ class CoarseCorrection:
                                 n += 1
                 self.phi[c] = acc / ti.max(n, 1)
 
-    def solve(self) -> None:
-        for _ in range(SWEEPS // 2):
-            self.sweep_twice()
+    def solve(self) -> bool:
+        """phi from the sources; False (nothing to move, nothing done) where no cell is
+        compressed: a small or spread-out fluid, whose cells are all under-dense on average,
+        pays two launches for the coarse step, not the sweeps."""
+        if self.has_source[None] == 0:
+            return False
+        for _ in range(SWEEPS // SWEEPS_PER_LAUNCH):
+            self.sweep_some()
         self.extend_into_solids()
+        return True
 
     @ti.func
     def gradient(self, x):

@@ -193,8 +193,8 @@ class PBFSolver:
         nbrs = self.grid.neighbours
         if self.coarse is not None:
             self.coarse.classify()
-            self.coarse.solve()
-            self.coarse.displace(self.predicted, self.ids, self.tick)
+            if self.coarse.solve():
+                self.coarse.displace(self.predicted, self.ids, self.tick)
         used, error, met = 0, -1.0, max_error is None
         rho = self.terms.chebyshev_rho
         if rho is not None:
