@@ -547,7 +547,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
 
     fluid = _fluid(root, src, dim, domain)
     obstacles = parse_obstacles(root, src, dim, domain)
-    solver = _solver(root, src, dim)
+    solver = _solver(root, src, dim, has_obstacles=bool(obstacles))
     pusher = _pusher(root, dim, domain, fluid)
 
     t = root.table("output") or _Table(src, "output", {})
@@ -619,7 +619,7 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
     return Fluid(tuple(blocks), particles, spacing, rest_density, jitter)
 
 
-def _solver(root: _Table, src: str, dim: int) -> Solver:
+def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False) -> Solver:
     t = root.table("solver") or _Table(src, "solver", {})
     # Fixed counts only for those who ask: `iterations` without an error target. Otherwise the
     # error target and CFL stepping are on, at the defaults unless the scene sets them.
@@ -644,11 +644,15 @@ def _solver(root: _Table, src: str, dim: int) -> Solver:
         min_iterations=t.int("min_iterations", 2 if fixed else 1, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         reuse_denominators=t.bool("reuse_denominators", target),
-        coarse_correction=t.bool("coarse_correction", target),
+        # Not with obstacles: cells of 2h do not resolve them (solver/coarse.py).
+        coarse_correction=t.bool("coarse_correction", target and not has_obstacles),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),
     )
+    if kw["coarse_correction"] and has_obstacles:
+        raise t.error("coarse_correction", "expected false (or no key) in a scene with "
+                                           "[[obstacle]]: the coarse grid does not resolve them")
     if kw["max_peak_error"] is not None and kw["max_density_error"] is None:
         raise t.error("max_peak_error", "expected solver.max_density_error as well (the peak "
                                         "bound is part of the error target; fixed mode has none)")

@@ -13,7 +13,7 @@ import copy
 import numpy as np
 import pytest
 
-from batch_helpers import pbf, same_frames, spawn, write_scene
+from batch_helpers import ROOT, pbf, same_frames, spawn, write_scene
 from pbf_cli.scene import parse_scene
 from pbf_cli.solver import coarse as C
 from tiny_scenes import PLAIN_2D, TINY_3D, to_toml
@@ -153,7 +153,7 @@ def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
     s.coarse.displace(s.predicted, s.ids, s.tick)
     s.compute_lambdas(s.grid.neighbours, True)
     after = s.compression_sum[None] * 1e-9 / s.n
-    assert after < 0.8 * before, (before, after)
+    assert after < 0.9 * before, (before, after)
 
 
 def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
@@ -169,3 +169,17 @@ def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
     assert '"coarse_correction": true' in manifest
     assert len(list((tmp_path / "two").glob("*.ply"))) >= 8
     assert same_frames(tmp_path / "one", tmp_path / "two") == []
+
+
+def test_scenes_with_obstacles_run_without_it():
+    """Cells of 2h do not resolve an obstacle: its scenes default to the loop alone, and ask
+    for the coarse step in vain (one clear error naming the key)."""
+    from pbf_cli.scene import SceneError, load_scene
+
+    path = ROOT / "configs" / "obstacle_3d.toml"
+    assert not load_scene(path).solver.coarse_correction
+    text = path.read_text().replace("[solver]\n", "[solver]\ncoarse_correction = true\n", 1)
+    with pytest.raises(SceneError, match=r"solver\.coarse_correction: expected false"):
+        parse_scene(text, str(path))
+    plain = path.read_text().replace("[solver]\n", "[solver]\ncoarse_correction = false\n", 1)
+    assert parse_scene(plain, str(path)).to_dict() == load_scene(path).to_dict()

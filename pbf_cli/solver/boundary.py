@@ -122,28 +122,14 @@ class Boundary:
         return x
 
     @ti.func
-    def is_solid(self, x):
-        """Whether x lies beyond a wall or inside an obstacle (now)."""
+    def beyond_walls(self, x):
+        """Whether x lies beyond a wall or the pusher (now)."""
         lo, hi = self.box_lo[None], self.box_hi[None]
-        solid = False
+        beyond = False
         for a in ti.static(range(self.dim)):
             if x[a] < lo[a] or x[a] > hi[a]:
-                solid = True
-        if ti.static(self.n_obstacles > 0):
-            for o in ti.static(range(self.n_obstacles)):
-                if self.sample(o, x - self.shift[o])[0] < 0.0:
-                    solid = True
-        return solid
-
-    @ti.func
-    def near_obstacle(self, x, reach):
-        """Whether an obstacle's surface is within `reach` of x (now); False without obstacles."""
-        near = False
-        if ti.static(self.n_obstacles > 0):
-            for o in ti.static(range(self.n_obstacles)):
-                if self.sample(o, x - self.shift[o])[0] < reach:
-                    near = True
-        return near
+                beyond = True
+        return beyond
 
     @ti.func
     def friction(self, x, v, dt):

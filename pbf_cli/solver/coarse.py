@@ -8,12 +8,15 @@ many passes to remove. Here it is removed first on a grid of cells of CELL_RADII
    rho/rho0 - 1, within [0, CELL_COMPRESSION_CAP], from the densities the substep before
    measured (no extra pair pass);
 2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in air: cells with few, under-dense
-   particles; a cell whose centre is beyond a wall, the pusher or inside an obstacle is no
-   neighbour: no flux through it);
+   particles; a cell whose centre is beyond a wall or the pusher is no neighbour: no flux);
 3. every predicted position moved by STRENGTH x -grad phi of phi's multilinear interpolant
    (phi carried into solid cells from their open neighbours: no flux), and put back where the
-   boundary admits it; but for particles within a cell of an obstacle, which the grid does
-   not resolve.
+   boundary admits it.
+
+Not in scenes with obstacles (pbf.py): cells of 2h do not resolve an obstacle's shape, and the
+coarse push slid particles round a submerged box's corners inside its contact distance and
+left them compressed against it (tests/test_obstacles.py), with or without the cells that cut
+the obstacle counted as solid.
 
 The loop after it is the same loop to the same target: the grid only gives it a better start.
 Sums are integer (fixed point), so the result is the same on any thread count.
@@ -98,7 +101,7 @@ class CoarseCorrection:
 
     @ti.kernel
     def classify(self):
-        """Air, fluid or solid (centre outside the walls or inside an obstacle), C h_c^2, and
+        """Air, fluid or solid (centre beyond a wall or the pusher), C h_c^2, and
         the list of fluid cells."""
         self.n_fluid[None] = 0
         self.has_source[None] = 0
@@ -110,7 +113,7 @@ class CoarseCorrection:
             kind = 0
             if self.count[c] >= self.fill or (self.count[c] > 0 and mean >= -AIR_BELOW):
                 kind = 1
-            if self.boundary.is_solid(centre):
+            if self.boundary.beyond_walls(centre):
                 kind = 2
             self.kind[c] = kind
             source = ti.select(kind == 1, ti.min(ti.max(mean, 0.0), CELL_COMPRESSION_CAP), 0.0)
@@ -150,7 +153,7 @@ class CoarseCorrection:
     def extend_into_solids(self):
         """A solid cell takes the mean phi of its open neighbours, so that the interpolated
         gradient has no part into the solid (no flux; with phi = 0 there, it pushed the fluid
-        into an obstacle and left it compressed against it: tests/test_obstacles.py)."""
+        against the solid and left it compressed there)."""
         for c in ti.grouped(self.phi):
             if self.kind[c] == 2:
                 acc, n = 0.0, 0
@@ -200,10 +203,7 @@ class CoarseCorrection:
 
     @ti.kernel
     def displace(self, predicted: ti.template(), ids: ti.template(), tick: ti.u32):
-        """x -= STRENGTH grad phi, but within a cell of an obstacle, whose shape cells of 2h do not
-        resolve: there the move is left to the Jacobi loop (the coarse push slid particles
-        round a box's corners, inside its contact distance: tests/test_obstacles.py)."""
+        """x -= STRENGTH grad phi, put back where the boundary admits it."""
         for i in predicted:
-            if not self.boundary.near_obstacle(predicted[i], self.cell):
-                x = predicted[i] - STRENGTH * self.gradient(predicted[i])
-                predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)
+            x = predicted[i] - STRENGTH * self.gradient(predicted[i])
+            predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)

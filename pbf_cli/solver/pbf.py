@@ -24,7 +24,8 @@ Choices that differ from the paper, and why:
   step's scaling is a little stale.
 - With `coarse_correction` (the error target's default), the bulk of the compression is
   removed on a coarse grid before each substep's Jacobi loop (coarse.py); the loop then meets
-  the same target from a better start.
+  the same target from a better start. Not with obstacles, which the grid does not resolve
+  (the scene refuses the key there).
 - The loops over neighbour lists are branch-free and store nothing, so LLVM vectorises them;
   W and grad W are recomputed in each pass rather than cached per pair, because a store in
   the loop keeps it scalar (README, "Performance").
