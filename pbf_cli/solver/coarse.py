@@ -31,8 +31,8 @@ SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
 SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS
 # A cell is air (phi = 0: the free surface) when it holds fewer particles than this fraction of
 # its rest count and they are under-dense on average by more than AIR_BELOW: a cell that a wall
-# or an obstacle cuts holds fewer particles, but at rest density, and as air it would draw the
-# fluid into the solid's corners.
+# or the pusher cuts holds fewer particles, but at rest density, and as air it would draw the
+# fluid into the solid (it did, into a submerged box's corners, before obstacles were left out).
 FLUID_FILL = 0.75
 AIR_BELOW = 0.02
 FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
@@ -44,7 +44,9 @@ CELL_COMPRESSION_CAP = 0.05
 # The fraction of -grad phi applied. The full move over-corrects: in the headline second
 # (benchmarks/sim_second.py, one paired run) it left the fluid at 0.052 % mean compression, well
 # under the 0.1 % target, and fast enough for 6.9 substeps per frame where the loop alone needs
-# 6.5; half of it ran 3 % faster than the full move (0.75 of it: 3 %), at 6.4 substeps.
+# 6.5; half of it ran 3 % faster than the full move, at 6.4 substeps (three quarters: 3 %
+# faster too; a quarter: 9 % slower than half, and half moves the Martin & Moyce front errors
+# by at most 0.5 points from aeba429's: README, "Accuracy and validation").
 STRENGTH = 0.5
 
 
