@@ -128,19 +128,26 @@ class CoarseCorrection:
                     ti.atomic_max(self.has_source[None], 1)
 
     @ti.func
+    def open_neighbours(self, phi: ti.template(), c):
+        """(sum of phi, count) over c's face neighbours inside the grid and not solid (air
+        counts, with phi = 0): the discrete Laplacian's stencil with no flux into solids."""
+        acc, n = 0.0, 0
+        for a in ti.static(range(self.dim)):
+            for sign in ti.static((-1, 1)):
+                nb = c
+                nb[a] += sign
+                if 0 <= nb[a] < self.shape[a]:
+                    if self.kind[nb] != 2:
+                        acc += phi[nb]
+                        n += 1
+        return acc, n
+
+    @ti.func
     def sweep(self, src: ti.template(), dst: ti.template()):
         """One Jacobi sweep over the fluid cells (air and solid cells stay 0 in both)."""
         for k in range(self.n_fluid[None]):
             c = self.fluid_cells[k]
-            acc, n = 0.0, 0
-            for a in ti.static(range(self.dim)):
-                for sign in ti.static((-1, 1)):
-                    nb = c
-                    nb[a] += sign
-                    if 0 <= nb[a] < self.shape[a]:
-                        if self.kind[nb] != 2:  # air counts with phi = 0
-                            acc += src[nb]
-                            n += 1
+            acc, n = self.open_neighbours(src, c)
             dst[c] = (acc + self.source[c]) / ti.max(n, 1)
 
     @ti.kernel
@@ -158,15 +165,7 @@ class CoarseCorrection:
         against the solid and left it compressed there)."""
         for c in ti.grouped(self.phi):
             if self.kind[c] == 2:
-                acc, n = 0.0, 0
-                for a in ti.static(range(self.dim)):
-                    for sign in ti.static((-1, 1)):
-                        nb = c
-                        nb[a] += sign
-                        if 0 <= nb[a] < self.shape[a]:
-                            if self.kind[nb] != 2:
-                                acc += self.phi[nb]
-                                n += 1
+                acc, n = self.open_neighbours(self.phi, c)
                 self.phi[c] = acc / ti.max(n, 1)
 
     def solve(self) -> bool:
