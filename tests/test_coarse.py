@@ -3,9 +3,8 @@
 Its potential and the displacement it gives are compared with a NumPy twin of the same rules
 (cells of CELL_RADII h, air / fluid / solid, the cap, Jacobi sweeps, the gradient of the
 multilinear interpolant); an uncompressed state skips the sweeps and is left exactly where it
-is; a compressed one
-comes out of the step less compressed; and a default-mode run is the same bytes on 1 and 2
-threads (the cell sums are integers).
+is; a compressed one comes out of the step less compressed; and a default-mode run is the same
+bytes on 1 and 2 threads (the cell sums are integers).
 """
 
 import copy
@@ -39,7 +38,7 @@ def numpy_phi(x, density, origin, cell, shape, fill, solid):
     fluid &= ~solid
     source = np.where(fluid, np.clip(mean, 0.0, C.CELL_COMPRESSION_CAP), 0.0) * cell * cell
     phi = np.zeros(shape)
-    for _ in range(C.SWEEPS // 2 * 2):
+    for _ in range(C.SWEEPS):
         acc, n = np.zeros(shape), np.zeros(shape)
         for a in range(dim):
             for sign in (-1, 1):

@@ -127,22 +127,16 @@ def test_explicit_keys_choose_the_mode():
             fixed.cfl, fixed.max_density_error) == (1.0, 2, None, None, None, None)
     assert solver("iterations = 4\ncfl = 0.5").cfl == 0.5
     assert solver("iterations = 4\nmax_density_error = 0.01").error_target
-    # The error target's later lambda passes reuse the substep's first denominators; fixed
-    # mode computes them every pass, as the paper, and its manifest and hash do not name the
-    # key (they are what they were before it existed).
-    assert default.reuse_denominators and not fixed.reuse_denominators
-    assert not solver("reuse_denominators = false").reuse_denominators
-    assert solver("iterations = 4\nreuse_denominators = true").reuse_denominators
-    assert "reuse_denominators" in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
-    assert "reuse_denominators" not in parse_scene(tank_toml("2d", "iterations = 4")).to_dict()[
-        "solver"]
-    # So does the coarse-grid correction before each substep's loop (solver/coarse.py).
-    assert default.coarse_correction and not fixed.coarse_correction
-    assert not solver("coarse_correction = false").coarse_correction
-    assert solver("iterations = 4\ncoarse_correction = true").coarse_correction
-    assert "coarse_correction" in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
-    assert "coarse_correction" not in parse_scene(tank_toml("2d", "iterations = 4")).to_dict()[
-        "solver"]
+    # The error target's later lambda passes reuse the substep's first denominators, and a
+    # coarse grid removes the bulk compression before each substep's loop (solver/coarse.py);
+    # fixed mode does neither, as the paper, and its manifest and hash do not name the keys
+    # (they are what they were before the keys existed).
+    for key in ("reuse_denominators", "coarse_correction"):
+        assert getattr(default, key) and not getattr(fixed, key)
+        assert not getattr(solver(f"{key} = false"), key)
+        assert getattr(solver(f"iterations = 4\n{key} = true"), key)
+        assert key in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
+        assert key not in parse_scene(tank_toml("2d", "iterations = 4")).to_dict()["solver"]
 
 
 # --------------------------------------------------------------------------- refused, stopped

@@ -13,7 +13,7 @@ many passes to remove. Here it is removed first on a grid of cells of CELL_RADII
    (phi carried into solid cells from their open neighbours: no flux), and put back where the
    boundary admits it.
 
-Not in scenes with obstacles (pbf.py): cells of 2h do not resolve an obstacle's shape, and the
+Not in scenes with obstacles (scene.py refuses the key there): cells of 2h do not resolve an obstacle's shape, and the
 coarse push slid particles round a submerged box's corners inside its contact distance and
 left them compressed against it (tests/test_obstacles.py), with or without the cells that cut
 the obstacle counted as solid.

@@ -122,15 +122,14 @@ class PBFSolver:
             self.iterate_before = ti.Vector.field(dim, ti.f32, n)  # x^(k-1)
         if terms.vorticity_epsilon is not None:
             self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
-        self.grid = NeighbourGrid(dim, n, model.h, domain_min,
-                                  [b - a for a, b in zip(domain_min, domain_max)],
+        extent = [b - a for a, b in zip(domain_min, domain_max)]
+        self.grid = NeighbourGrid(dim, n, model.h, domain_min, extent,
                                   capacity=neighbour_capacity(model.rest_neighbours))
         self.boundary = Boundary(model, domain_min, domain_max, seed=seed,
                                  boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
                                  obstacles=obstacles)
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
-        extent = [b - a for a, b in zip(domain_min, domain_max)]
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
             self.coarse = CoarseCorrection(dim, model.h, model.spacing, domain_min, extent,
                                            self.boundary)
