@@ -34,7 +34,7 @@ def variants(path: str):
     sc = load_scene(ROOT / path if not Path(path).is_absolute() else path)
     s = sc.solver
     fixed = s.as_fixed(s.substeps, s.iterations if not s.error_target else 4)
-    default = s if s.error_target else s.as_error_target()
+    default = s if s.error_target else s.as_error_target(sc.dim, bool(sc.obstacles))
     return [("fixed", dataclasses.replace(sc, solver=fixed)),
             ("default", dataclasses.replace(sc, solver=default))]
 

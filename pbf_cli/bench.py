@@ -52,8 +52,8 @@ def headline_scene(path: str | Path, **overrides):
     from .scene import load_scene
 
     scene = load_scene(path)
-    return replace(scene, solver=replace(scene.solver.as_error_target(), guard=False, substeps=4,
-                                         **overrides))
+    default = scene.solver.as_error_target(scene.dim, bool(scene.obstacles))
+    return replace(scene, solver=replace(default, guard=False, substeps=4, **overrides))
 
 
 def bench_headline(path: str | Path, seconds: float = 1.0,

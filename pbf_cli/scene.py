@@ -183,6 +183,15 @@ TARGET_RELAXATION = 0.25
 FIXED_RELAXATION = 1.0
 
 
+def coarse_by_default(dim: int, has_obstacles: bool) -> bool:
+    """Whether the error-target mode runs the coarse-grid correction unless the scene says:
+    in 3D without obstacles. Not with obstacles: cells of 2h do not resolve them
+    (solver/coarse.py). Not in 2D: there it made a resting tank breathe (mean speed after
+    1 s 0.041 against 0.014 m/s, iterations per substep up a fifth), for 7-10 % on the 2D
+    dam breaks and a cost on small ones (README, "Speed at equal error")."""
+    return dim == 3 and not has_obstacles
+
+
 @dataclass(frozen=True)
 class Solver:
     substeps: int = 4  # per frame (the minimum when cfl is set)
@@ -206,7 +215,8 @@ class Solver:
     # particle is compressed past 5 %); False = recomputed every pass (the paper; fixed mode).
     reuse_denominators: bool = True
     # The bulk of the compression removed on a coarse grid before each substep's Jacobi loop
-    # (solver/coarse.py); False = the loop alone (the paper; fixed mode).
+    # (solver/coarse.py); False = the loop alone (the paper; fixed mode, 2D, obstacles: the
+    # parser's default is coarse_by_default()).
     coarse_correction: bool = True
     cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
     max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
@@ -228,14 +238,14 @@ class Solver:
                                    chebyshev_rho=None, relaxation=FIXED_RELAXATION,
                                    reuse_denominators=False, coarse_correction=False)
 
-    def as_error_target(self) -> "Solver":
+    def as_error_target(self, dim: int, has_obstacles: bool = False) -> "Solver":
         """This solver with the error target's keys as a scene with no [solver] keys gets them
         (the other keys kept): the default mode laid over a fixed scene (benchmarks)."""
         d = Solver()
-        return dataclasses.replace(self, **{name: getattr(d, name) for name in (
+        return dataclasses.replace(self, coarse_correction=coarse_by_default(dim, has_obstacles),
+                                   **{name: getattr(d, name) for name in (
             "max_density_error", "max_peak_error", "chebyshev_rho", "relaxation",
-            "min_iterations", "max_iterations", "cfl", "max_substeps", "reuse_denominators",
-            "coarse_correction")})
+            "min_iterations", "max_iterations", "cfl", "max_substeps", "reuse_denominators")})
 
     def mode(self) -> str:
         """One line for `pbf validate`, the run's log and the manifest."""
@@ -644,8 +654,8 @@ def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False) -> So
         min_iterations=t.int("min_iterations", 2 if fixed else 1, lo=1, hi=10_000),
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         reuse_denominators=t.bool("reuse_denominators", target),
-        # Not with obstacles: cells of 2h do not resolve them (solver/coarse.py).
-        coarse_correction=t.bool("coarse_correction", target and not has_obstacles),
+        coarse_correction=t.bool("coarse_correction",
+                                 target and coarse_by_default(dim, has_obstacles)),
         cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),

@@ -19,10 +19,13 @@ from tiny_scenes import PLAIN_2D, TINY_3D, to_toml
 
 
 def default_mode(spec):
-    """The spec as a user who writes no error-target keys runs it (coarse step on)."""
+    """The spec as a user who writes no error-target keys runs it (the coarse step is on in 3D;
+    a 2D spec asks for it, as a 2D scene may)."""
     spec = copy.deepcopy(spec)
     for key in ("iterations", "substeps"):
         spec["solver"].pop(key, None)
+    if spec["scene"]["dimension"] == 2:
+        spec["solver"]["coarse_correction"] = True
     return spec
 
 
@@ -156,7 +159,9 @@ def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
 
 
 def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
-    spec = default_mode(PLAIN_2D)
+    spec = copy.deepcopy(TINY_3D)
+    for key in ("iterations", "substeps"):  # a 3D scene with no error-target keys: coarse on
+        spec["solver"].pop(key)
     spec["scene"]["frames"] = 8
     path = write_scene(tmp_path / "scene.toml", spec)
     proc = spawn("run", path, "--out", tmp_path / "one", "--threads", "1", "--quiet")

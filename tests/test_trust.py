@@ -131,12 +131,21 @@ def test_explicit_keys_choose_the_mode():
     # coarse grid removes the bulk compression before each substep's loop (solver/coarse.py);
     # fixed mode does neither, as the paper, and its manifest and hash do not name the keys
     # (they are what they were before the keys existed).
-    for key in ("reuse_denominators", "coarse_correction"):
-        assert getattr(default, key) and not getattr(fixed, key)
-        assert not getattr(solver(f"{key} = false"), key)
-        assert getattr(solver(f"iterations = 4\n{key} = true"), key)
-        assert key in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
-        assert key not in parse_scene(tank_toml("2d", "iterations = 4")).to_dict()["solver"]
+    # The coarse step is the default in 3D only (scene.coarse_by_default: in 2D it made this
+    # resting tank breathe), and a 2D scene may still ask for it.
+    def solver_3d(keys):
+        return parse_scene(tank_toml("3d", keys)).solver
+
+    assert not default.coarse_correction and solver_3d("").coarse_correction
+    assert solver("coarse_correction = true").coarse_correction
+    assert "coarse_correction" not in parse_scene(tank_toml("2d", "")).to_dict()["solver"]
+    for key, parsed, dim in (("reuse_denominators", solver, "2d"),
+                             ("coarse_correction", solver_3d, "3d")):
+        assert getattr(parsed(""), key) and not getattr(parsed("iterations = 4"), key)
+        assert not getattr(parsed(f"{key} = false"), key)
+        assert getattr(parsed(f"iterations = 4\n{key} = true"), key)
+        assert key in parse_scene(tank_toml(dim, "")).to_dict()["solver"]
+        assert key not in parse_scene(tank_toml(dim, "iterations = 4")).to_dict()["solver"]
 
 
 # --------------------------------------------------------------------------- refused, stopped
