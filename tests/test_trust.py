@@ -23,6 +23,8 @@ TANKS = {
     "2d-60-layers": ([0.2, 0.9], [0.2, 0.6]),  # 1,200 particles
 }
 SPACING = 0.01
+# Mean particle speed [m/s] a resting tank in the default mode stays under after 1 s.
+STILL_BELOW = {"2d": 0.03, "3d": 0.05, "2d-60-layers": 0.035}
 
 
 def tank_toml(name: str, solver: str = "", frames: int = 30) -> str:
@@ -85,10 +87,17 @@ def test_a_tank_with_no_solver_keys_settles_accurately(tmp_path, name):
     out = tmp_path / "out"
     r = pbf("run", write(tmp_path, tank_toml(name)), "--out", out, "--quiet")
     assert r.exit_code == 0, r.output
-    height, surface, compression = tank_from_frames(out, len(TANKS[name][0]), TANKS[name][0])
+    dim = len(TANKS[name][0])
+    height, surface, compression = tank_from_frames(out, dim, TANKS[name][0])
     assert abs(height - 1.0) <= 0.01
     assert abs(surface - 1.0) <= 0.015  # measured -1.0 to -1.1 % (the top layer settles)
     assert compression <= 0.005
+    # ... and stays still. Measured at the end of its second: 0.019, 0.031 and 0.022 m/s mean
+    # speed; with the coarse correction on in 2D, the 20-layer tank breathed at 0.044 m/s
+    # (scene.coarse_by_default).
+    last = read_ply(sorted(out.glob("frame_*.ply"))[-1])
+    speed = np.sqrt(sum(last[c].astype(np.float64) ** 2 for c in ("vx", "vy", "vz")[:dim]))
+    assert speed.mean() < STILL_BELOW[name], speed.mean()
     frames = manifest(out)["frames"][1:]
     assert {f["mode"] for f in frames} == {"error_target"}
     assert all(f["guard"] is not None for f in frames)
