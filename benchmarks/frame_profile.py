@@ -20,7 +20,8 @@ from pathlib import Path
 
 SOLVER_KERNELS = ("predict_positions", "reorder_by_cell", "compute_lambdas",
                   "apply_position_deltas", "chebyshev_start", "update_velocities",
-                  "commit_positions", "measure_max_speed_sq", "compute_densities")
+                  "commit_positions", "measure_max_speed_sq", "compute_densities",
+                  "select_local_pass", "apply_local_deltas", "compute_local_lambdas")
 GRID_KERNELS = ("count_cell_keys", "sort_into_cells", "find_neighbours")
 COARSE_KERNELS = ("splat", "classify", "solve", "displace")  # solver/coarse.py, when on
 

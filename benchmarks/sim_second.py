@@ -18,7 +18,9 @@ newer ones step by CFL substep by substep (`advance_frame()`); both are driven a
 
 Prints per variant and repeat: wall seconds per simulated second (the first frame, which
 compiles the kernels, is timed apart and left out), mean substeps per frame and iterations per
-substep, and the mean and max compression over the frames (from the positions, metrics.py).
+substep (with, in brackets, the local peak passes of the coarse correction, which move only
+the particles past the peak bound and their neighbours), and the mean and max compression over
+the frames (from the positions, metrics.py).
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ class Variant:
     def start(self) -> None:
         self.sim = self.runner.Simulation(self.scene)
         self.wall, self.substeps, self.iterations, self.mean_c, self.max_c = 0.0, [], [], [], []
+        self.local = []
 
     def frame(self, timed: bool) -> None:
         sim = self.sim
@@ -81,17 +84,20 @@ class Variant:
             v = sim.state()["velocities"]
             speed = float(np.sqrt((v.astype(np.float64) ** 2).sum(axis=1).max(initial=0.0)))
             substeps, iterations, error = sim.advance_frame(speed)
+            local = 0.0
             state = sim.state()
             stats = sim.frame_stats(state, substeps, iterations, error)
         else:
             step = sim.advance_frame()
             substeps, iterations = step.substeps, step.iterations
+            local = getattr(step, "local_passes", 0.0) * substeps
             state = sim.state()
             stats = sim.frame_stats(state, step)
         if timed:
             self.wall += time.perf_counter() - t0
             self.substeps.append(substeps)
             self.iterations.append(iterations * substeps)
+            self.local.append(local)
             self.mean_c.append(stats["mean_compression"])
             self.max_c.append(stats["max_compression"])
 
@@ -99,7 +105,8 @@ class Variant:
         simulated = frames * self.sim.frame_dt
         return (f"{self.label:40s} {self.wall / simulated:7.2f} s/s  "
                 f"substeps/frame {statistics.mean(self.substeps):5.1f}  "
-                f"iterations/substep {sum(self.iterations) / sum(self.substeps):5.2f}  "
+                f"iterations/substep {sum(self.iterations) / sum(self.substeps):5.2f}"
+                f" (+{sum(self.local) / sum(self.substeps):4.2f} local)  "
                 f"compression mean {100 * statistics.mean(self.mean_c):.3f} % "
                 f"max {100 * max(self.max_c):.2f} %")
 

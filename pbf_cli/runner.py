@@ -54,6 +54,7 @@ class FrameStep:
     cfl: float  # largest (max speed at a substep's start) x dt / spacing (0 without CFL stepping)
     dt: float  # the last substep's dt
     missed: float = 0.0  # the largest error of a substep that missed the target
+    local_passes: float = 0.0  # mean local peak passes per substep (not in `iterations`)
     attempts: int = 1  # tries: more than one when the frame was redone with more substeps
 
 
@@ -200,6 +201,7 @@ class Simulation:
         iterations = s.max_iterations if s.error_target else s.iterations
         t0 = self.frame * self.frame_dt
         elapsed, taken, total, error, met, cfl, missed = 0.0, 0, 0, -1.0, True, 0.0, 0.0
+        local = 0
         while True:
             # A moving wall or obstacle counts as fast as it can move (it meets still fluid).
             speed = max(self.solver.max_speed(), self.boundary_speed) if s.cfl is not None else 0.0
@@ -215,6 +217,7 @@ class Simulation:
             used, error, ok = self.solver.step(dt, iterations, s.max_density_error,
                                                s.min_iterations, s.max_peak_error)
             total, taken, met = total + used, taken + 1, met and ok
+            local += self.solver.local_passes
             cfl = max(cfl, speed * dt / d)
             if not ok:
                 missed = max(missed, error)
@@ -222,7 +225,8 @@ class Simulation:
                 break
         if error < 0.0:  # fixed iterations: the step does not read the sum, read it once here
             error = float(self.solver.compression_sum[None]) * 1e-9 / self.n
-        return FrameStep(taken, total / taken, error, met, cfl, dt, missed=missed)
+        return FrameStep(taken, total / taken, error, met, cfl, dt, missed=missed,
+                         local_passes=local / taken)
 
     def _missed_target(self, step: FrameStep) -> str:
         s = self.scene.solver

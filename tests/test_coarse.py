@@ -107,9 +107,10 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec):
     np.testing.assert_allclose(coarse.phi.to_numpy(), phi, rtol=1e-4, atol=1e-6 * phi.max())
     assert (coarse.kind.to_numpy() == 0).any() and (coarse.kind.to_numpy() == 1).any()
 
-    coarse.displace(s.predicted, s.ids, s.tick)
+    coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)
     moved = s.predicted.to_numpy() - s.positions.to_numpy()
-    expected = -C.STRENGTH * numpy_gradient(s.positions.to_numpy().astype(np.float64), phi, origin, cell)
+    expected = -C.STRENGTH * numpy_gradient(s.positions.to_numpy().astype(np.float64), phi, origin,
+                                            cell)
     # away from the walls, where the projection leaves the move alone
     free = (np.abs(s.positions.to_numpy() - sim.layout.spacing) > sim.layout.spacing).all(1)
     free &= (np.abs(s.positions.to_numpy() - hi) > sim.layout.spacing).all(1)
@@ -130,7 +131,7 @@ def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):
     s.coarse.classify()
     assert not s.coarse.solve()  # no compressed cell: no sweeps, and step() does not move
     assert not s.coarse.phi.to_numpy().any()
-    s.coarse.displace(s.predicted, s.ids, s.tick)  # nor would the move with phi = 0
+    s.coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)  # nor would the move with phi = 0
     assert np.array_equal(s.predicted.to_numpy(), s.positions.to_numpy())
 
 
@@ -152,7 +153,7 @@ def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
     s.coarse.splat(s.predicted, s.density_ratio)
     s.coarse.classify()
     assert s.coarse.solve()
-    s.coarse.displace(s.predicted, s.ids, s.tick)
+    s.coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)
     s.compute_lambdas(s.grid.neighbours, True)
     after = s.compression_sum[None] * 1e-9 / s.n
     assert after < 0.9 * before, (before, after)
@@ -187,3 +188,54 @@ def test_scenes_with_obstacles_run_without_it():
         parse_scene(text, str(path))
     plain = path.read_text().replace("[solver]\n", "[solver]\ncoarse_correction = false\n", 1)
     assert parse_scene(plain, str(path)).to_dict() == load_scene(path).to_dict()
+
+
+def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to_differ(
+        taichi_cpu):
+    """Once the mean is met, the passes the peak bound alone needs move the particles past it
+    and a ring of neighbours; the lambdas and densities they leave are, for every particle,
+    the ones a full pass over the whole fluid computes (no particle outside the remeasured
+    set, nor a neighbour of it, moved)."""
+    from pbf_cli.runner import Simulation
+    from pbf_cli.solver.pbf import LOCAL_RINGS
+
+    sim = Simulation(parse_scene(to_toml(default_mode(TINY_3D))))
+    s, d = sim.solver, sim.layout.spacing
+    assert LOCAL_RINGS == 1
+    x = s.positions.to_numpy()
+    x[:, 1] *= 0.999  # the bulk a little compressed, and three pairs squeezed
+    deep = np.argsort(x[:, 1])[: len(x) // 2]
+    for i in deep[[5, 40, 90]]:
+        x[i] += 0.3 * d * np.array([1.0, 0.0, 0.0], np.float32)
+    s.set_state(x, np.zeros_like(x))
+    s.predicted.copy_from(s.positions)
+    s.grid.build(s.predicted, s.reorder_particles)
+    nbrs = s.grid.neighbours
+    s.compute_lambdas(nbrs, True)
+    # A later pass: its density loop (W alone) is the one a local pass runs; the first pass's
+    # (with the gradients) rounds differently.
+    s.compute_lambdas(nbrs, False)
+    peak = 0.012
+    before = s.density_ratio.to_numpy() - 1.0
+    assert before.max() > peak
+    s.select_local_pass(nbrs, peak)
+    moving = s.moving.to_numpy()[: s.list_sizes[0]]
+    remeasured = s.remeasured.to_numpy()[: s.list_sizes[1]]
+    hot = np.flatnonzero(before > peak)
+    assert 0 < len(hot) < len(moving) < len(remeasured) < s.n // 2
+    assert set(hot) <= set(moving) <= set(remeasured)
+    x0 = s.predicted.to_numpy()
+    s.apply_local_deltas(nbrs, s.tick, 1)
+    s.compute_local_lambdas(nbrs)
+    moved = np.flatnonzero((s.predicted.to_numpy() != x0).any(axis=1))
+    assert set(moved) <= set(moving) and len(moved) > len(hot)
+    after = s.density_ratio.to_numpy() - 1.0
+    assert after.max() < before.max()
+    local = (s.lambdas.to_numpy(), s.density_ratio.to_numpy(), s.compression_sum[None],
+             s.compression_peak[None])
+    s.compute_lambdas(nbrs, False)
+    full = (s.lambdas.to_numpy(), s.density_ratio.to_numpy(), s.compression_sum[None],
+            s.compression_peak[None])
+    np.testing.assert_array_equal(local[0], full[0])
+    np.testing.assert_array_equal(local[1], full[1])
+    assert local[2:] == full[2:]

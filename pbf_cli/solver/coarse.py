@@ -48,6 +48,12 @@ CELL_COMPRESSION_CAP = 0.05
 # faster too; a quarter: 9 % slower than half, and half moves the Martin & Moyce front errors
 # by at most 0.5 points from aeba429's: README, "Accuracy and validation").
 STRENGTH = 0.5
+# The fraction of -grad phi applied with the first correction, phi from the densities the
+# first lambda pass measured (not a prediction: the full move, and more, as the Jacobi step
+# that goes with it leaves the bulk mostly to the grid). One paired second of the headline:
+# 1.5 ran 2 % faster than 1.0 (14.45 against 14.73 s/s, with the local peak passes of
+# pbf.py); with them and one ring, the whole 0.83 of the time without both.
+MEASURED_STRENGTH = 1.5
 
 
 def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
@@ -203,8 +209,9 @@ class CoarseCorrection:
         return grad
 
     @ti.kernel
-    def displace(self, predicted: ti.template(), ids: ti.template(), tick: ti.u32):
-        """x -= STRENGTH grad phi, put back where the boundary admits it."""
+    def displace(self, predicted: ti.template(), ids: ti.template(), tick: ti.u32,
+                 strength: ti.f32):
+        """x -= strength grad phi, put back where the boundary admits it."""
         for i in predicted:
-            x = predicted[i] - STRENGTH * self.gradient(predicted[i])
+            x = predicted[i] - strength * self.gradient(predicted[i])
             predicted[i] = self.boundary.project(predicted[i], x, ids[i], tick, 0, False)

@@ -39,7 +39,7 @@ import numpy as np
 import taichi as ti
 
 from .boundary import Boundary
-from .coarse import CoarseCorrection, coarse_fits
+from .coarse import MEASURED_STRENGTH, STRENGTH, CoarseCorrection, coarse_fits
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
 from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
@@ -55,6 +55,14 @@ CHEBYSHEV_PEAK_BELOW = 0.1
 # a stale, too small denominator over-pushes (on the pass before, it let coincident pairs fly
 # apart at 2.6x plain Jacobi's speed: tests/test_hard_cases.py).
 REFRESH_ABOVE = 0.05
+# With the coarse correction, once the mean target is met, a pass that the peak bound alone
+# needs moves only the particles above it and LOCAL_RINGS rings of neighbours (and remeasures
+# one ring more); one that takes less than LOCAL_MIN_GAIN off the peak hands over to a full
+# pass (a cluster held in by still particles can settle into a balance with its peak above the
+# bound, which only they can undo). Without a ring the peak stalled: 3.07 full passes a
+# substep against 1.79 (README, "Speed at equal error").
+LOCAL_RINGS = 1
+LOCAL_MIN_GAIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -133,6 +141,11 @@ class PBFSolver:
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
             self.coarse = CoarseCorrection(dim, model.h, model.spacing, domain_min, extent,
                                            self.boundary)
+            self.marks = ti.field(ti.i32, n)  # a particle's ring around the peak (0: none)
+            self.moving = ti.field(ti.i32, n)  # the particles a local pass moves, any order
+            self.remeasured = ti.field(ti.i32, n)  # and those whose density that changes
+            self.list_sizes = ti.field(ti.i32, 2)
+        self.local_passes = 0  # the last substep's local peak passes (not in its corrections)
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
     # ------------------------------------------------------------------ state in and out
@@ -184,51 +197,70 @@ class PBFSolver:
         `max_peak`, the target also asks that no particle be compressed by more than that. A
         loop that runs out of `iterations` has not met the target. With the coarse correction,
         the prediction is first moved by the coarse grid's solve of the committed state's bulk
-        compression."""
-        if self.coarse is not None:
+        compression, the first correction adds the solve of what the first pass measured, and
+        once the mean is met, what only the peak bound still asks is done by local passes
+        (counted in `local_passes`, not in the corrections)."""
+        coarse = self.coarse
+        if coarse is not None:
             # the committed state's compression: the densities its last pass measured
-            self.coarse.splat(self.positions, self.density_ratio)
+            coarse.splat(self.positions, self.density_ratio)
         self.predict_positions(dt, self.tick)
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
-        if self.coarse is not None:
-            self.coarse.classify()
-            if self.coarse.solve():
-                self.coarse.displace(self.predicted, self.ids, self.tick)
+        if coarse is not None:
+            coarse.classify()
+            if coarse.solve():
+                coarse.displace(self.predicted, self.ids, self.tick, STRENGTH)
         used, error, met = 0, -1.0, max_error is None
+        local, peak_before, self.local_passes = False, math.inf, 0
         rho = self.terms.chebyshev_rho
         if rho is not None:
             self.chebyshev_start()
             omega, k, last = 1.0, 0, math.inf
         for it in range(iterations):
-            self.compute_lambdas(nbrs, it == 0 or not self.reuse_denominators)
+            if local:
+                self.compute_local_lambdas(nbrs)
+            else:
+                self.compute_lambdas(nbrs, it == 0 or not self.reuse_denominators)
             can_stop = max_error is not None and used >= min_iterations
-            if rho is not None or can_stop:
+            if rho is not None or can_stop or coarse is not None:
                 # Reading the sum is a sync and a launch: only where it is used.
                 now = self.compression_sum[None] * 1e-9 / self.n
+                peak = self.compression_peak[None]
             if rho is not None:
                 # The safeguards (on order-free sums, so the same on any thread count): an
                 # iteration that raised the mean compression restarts the schedule, and so
                 # does a state compressed past CHEBYSHEV_BELOW (mean) or CHEBYSHEV_PEAK_BELOW
                 # (any particle): the acceleration is built on
                 # the linear regime near rest, and far from it (an over-packed start) it only
-                # amplified the expansion (tests/test_hard_cases.py).
-                if now > last or now > CHEBYSHEV_BELOW \
-                        or self.compression_peak[None] > CHEBYSHEV_PEAK_BELOW:
+                # amplified the expansion (tests/test_hard_cases.py). So does a local pass.
+                if now > last or now > CHEBYSHEV_BELOW or peak > CHEBYSHEV_PEAK_BELOW or local:
                     k = 0
                 last = now
             if can_stop:
                 error = now
-                if error <= max_error and (max_peak is None
-                                           or self.compression_peak[None] <= max_peak):
+                if error <= max_error and (max_peak is None or peak <= max_peak):
                     met = True
                     break
+            if coarse is not None and max_error is not None and max_peak is not None:
+                stalled = local and peak > (1.0 - LOCAL_MIN_GAIN) * peak_before
+                local = now <= max_error and peak > max_peak and not stalled
+                peak_before = peak
+            if local:
+                self.select_local_pass(nbrs, max_peak)
+                self.apply_local_deltas(nbrs, self.tick, it + 1)
+                self.local_passes += 1
+                continue
+            # The first pass measured the prediction: its bulk is solved on the coarse grid too.
+            bulk = coarse is not None and used == 0 and self.solve_measured_bulk()
             if rho is not None:
                 omega = 1.0 if k == 0 else (2.0 / (2.0 - rho * rho) if k == 1
                                             else 4.0 / (4.0 - rho * rho * omega))
                 k += 1
             self.apply_position_deltas(nbrs, self.tick, it + 1, omega if rho is not None else 1.0)
-            used = it + 1
+            if bulk:
+                coarse.displace(self.predicted, self.ids, self.tick, MEASURED_STRENGTH)
+            used += 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
             self.compute_vorticity(nbrs)
@@ -238,6 +270,13 @@ class PBFSolver:
         self.commit_positions()
         self.tick += 1
         return used, error, met
+
+    def solve_measured_bulk(self) -> bool:
+        """The coarse potential of the densities the last lambda pass measured; False where no
+        cell is compressed."""
+        self.coarse.splat(self.predicted, self.density_ratio)
+        self.coarse.classify()
+        return self.coarse.solve()
 
     def max_speed(self) -> float:
         """Largest particle speed now [m/s] (max is order-free: the same on any thread count)."""
@@ -406,30 +445,76 @@ class PBFSolver:
             self.denominators[i] = denominator
         return density_now, denominator
 
+    @ti.func
+    def update_lambda(self, nbrs: ti.template(), i, fresh: ti.template()):
+        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11); the solids'
+        density and gradient come from the boundary. Returns C_i. With `reuse_denominators`,
+        only the substep's first pass (`fresh`) computes every denominator."""
+        density, grad_i = self.boundary.terms(self.predicted[i])
+        self.wall_gradients[i] = grad_i
+        denominator = 0.0
+        if ti.static(fresh):
+            density, denominator = self.full_constraint(nbrs, i, density, grad_i)
+            if ti.static(self.reuse_denominators):
+                self.denominators[i] = denominator
+        else:
+            density, denominator = self.reused_constraint(nbrs, i, density, grad_i)
+        constraint = ti.max(density - 1.0, 0.0)
+        self.density_ratio[i] = density
+        self.lambdas[i] = -constraint / denominator
+        return constraint
+
     @ti.kernel
     def compute_lambdas(self, nbrs: ti.template(), fresh: ti.template()):
-        """lambda_i = -C_i / (sum_k |grad_k C_i|^2 + epsilon) (eq. 1, 8, 11); the solids'
-        density and gradient come from the boundary. With `reuse_denominators`, only the
-        substep's first pass (`fresh`) computes every denominator."""
+        """Every particle's lambda, and the compression's sum and max (order-free)."""
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
             self.compression_peak[None] = 0.0
         for i in range(self.n):
-            density, grad_i = self.boundary.terms(self.predicted[i])
-            self.wall_gradients[i] = grad_i
-            denominator = 0.0
-            if ti.static(fresh):
-                density, denominator = self.full_constraint(nbrs, i, density, grad_i)
-                if ti.static(self.reuse_denominators):
-                    self.denominators[i] = denominator
-            else:
-                density, denominator = self.reused_constraint(nbrs, i, density, grad_i)
-            constraint = ti.max(density - 1.0, 0.0)
-            self.density_ratio[i] = density
-            self.lambdas[i] = -constraint / denominator
+            constraint = self.update_lambda(nbrs, i, fresh)
             if ti.static(self.terms.track_error):
                 self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
                 ti.atomic_max(self.compression_peak[None], constraint)
+
+    @ti.kernel
+    def select_local_pass(self, nbrs: ti.template(), peak: ti.f32):
+        """The particles compressed past `peak` and LOCAL_RINGS rings of neighbours move; they
+        and one ring more are remeasured. A mark is a particle's ring (1: itself past the
+        peak); ring r + 1 is marked from ring r only where a particle has no mark yet, so
+        concurrent stores store the same value, and each list entry is then handled on its
+        own: the lists' order (atomic) changes nothing."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        for i in range(self.n):
+            self.marks[i] = ti.select(self.density_ratio[i] - 1.0 > peak, 1, 0)
+        for ring in ti.static(range(1, LOCAL_RINGS + 2)):
+            for i in range(self.n):
+                if self.marks[i] == ring:
+                    for k in range(self.grid.neighbour_count[i]):
+                        j = nbrs[i * capacity + k]
+                        if self.marks[j] == 0:
+                            self.marks[j] = ring + 1
+        for _ in range(1):  # a serial store between the parallel loops
+            self.list_sizes[0] = 0
+            self.list_sizes[1] = 0
+        for i in range(self.n):
+            ring = self.marks[i]
+            if ring > 0 and ring <= LOCAL_RINGS + 1:
+                self.moving[ti.atomic_add(self.list_sizes[0], 1)] = i
+            if ring > 0:
+                self.remeasured[ti.atomic_add(self.list_sizes[1], 1)] = i
+
+    @ti.kernel
+    def compute_local_lambdas(self, nbrs: ti.template()):
+        """The remeasured particles' lambdas (every other one's is what a full pass would
+        give: neither it nor a neighbour moved), then the compression of all from the ratios."""
+        for k in range(self.list_sizes[1]):
+            self.update_lambda(nbrs, self.remeasured[k], False)
+        self.compression_sum[None] = 0
+        self.compression_peak[None] = 0.0
+        for i in range(self.n):
+            constraint = ti.max(self.density_ratio[i] - 1.0, 0.0)
+            self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
+            ti.atomic_max(self.compression_peak[None], constraint)
 
     @ti.func
     def pair_weight(self, i, j, w):
@@ -443,24 +528,44 @@ class PBFSolver:
     def delta_term(self, i, j, live, w, g, tie: ti.template()):
         return self.pair_weight(i, j, w) * (self.rest_volume * g)
 
+    @ti.func
+    def position_delta(self, nbrs: ti.template(), i):
+        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the solids (eq. 12,
+        14). Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
+        lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably pumped
+        energy into a resting 3D tank; the half-spacing contact clamp keeps the bottom row
+        where the lattice puts it instead."""
+        dp = self.lambdas[i] * self.wall_gradients[i]
+        return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True)
+
     @ti.kernel
     def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32,
                               omega: ti.f32):
-        """dp_i = V0 sum_j (lambda_i + lambda_j + s_corr) grad W_ij, plus the solids (eq. 12,
-        14); then x_i += dp_i with the boundary projection (all dp first: Jacobi), and with
+        """x_i += dp_i with the boundary projection (all dp first: Jacobi), and with
         Chebyshev on, the mix with the iterate before (omega)."""
         for i in range(self.n):
-            # Only lambda_i acts through the fixed ghosts: the exact gradient of C_i. Mirroring
-            # lambda onto the ghosts (2 lambda_i) balances a uniform pressure but measurably
-            # pumped energy into a resting 3D tank; the half-spacing contact clamp keeps the
-            # bottom row where the lattice puts it instead.
-            dp = self.lambdas[i] * self.wall_gradients[i]
-            self.deltas[i] = self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True)
+            self.deltas[i] = self.position_delta(nbrs, i)
         for i in range(self.n):
             x = self.boundary.project(self.predicted[i], self.predicted[i] + self.deltas[i],
                                       self.ids[i], tick, iteration, False)
             if ti.static(self.use_chebyshev):
                 x = self.chebyshev_mix(i, x, omega, tick, iteration)
+            self.predicted[i] = x
+
+    @ti.kernel
+    def apply_local_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32):
+        """apply_position_deltas for the moving particles only, plain Jacobi; the Chebyshev
+        iterates follow them, so that a full pass after it mixes from here."""
+        for k in range(self.list_sizes[0]):
+            i = self.moving[k]
+            self.deltas[i] = self.position_delta(nbrs, i)
+        for k in range(self.list_sizes[0]):
+            i = self.moving[k]
+            x = self.boundary.project(self.predicted[i], self.predicted[i] + self.deltas[i],
+                                      self.ids[i], tick, iteration, False)
+            if ti.static(self.use_chebyshev):
+                self.iterate_now[i] = x
+                self.iterate_before[i] = x
             self.predicted[i] = x
 
     @ti.kernel
