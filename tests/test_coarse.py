@@ -29,7 +29,7 @@ def default_mode(spec):
     return spec
 
 
-def numpy_phi(x, density, origin, cell, shape, fill, solid):
+def numpy_phi(x, density, origin, cell, shape, fill, solid, allowed=0.0):
     """The potential by the module's rules, in float64."""
     dim = len(shape)
     c = np.clip(np.floor((x - origin) / cell).astype(int), 0, np.array(shape) - 1)
@@ -39,7 +39,7 @@ def numpy_phi(x, density, origin, cell, shape, fill, solid):
     mean = total / np.maximum(count, 1)
     fluid = (count >= fill) | ((count > 0) & (mean >= -C.AIR_BELOW))
     fluid &= ~solid
-    source = np.where(fluid, np.clip(mean, 0.0, C.CELL_COMPRESSION_CAP), 0.0) * cell * cell
+    source = np.where(fluid, np.clip(mean - allowed, 0.0, C.CELL_COMPRESSION_CAP), 0.0) * cell * cell
     phi = np.zeros(shape)
     for _ in range(C.SWEEPS):
         acc, n = np.zeros(shape), np.zeros(shape)
@@ -75,8 +75,9 @@ def numpy_gradient(x, phi, origin, cell):
     return grad
 
 
+@pytest.mark.parametrize("allowed", [0.0, 0.005], ids=["all", "above-target"])
 @pytest.mark.parametrize("spec", [PLAIN_2D, TINY_3D], ids=["2d", "3d"])
-def test_coarse_step_matches_numpy(taichi_cpu, spec):
+def test_coarse_step_matches_numpy(taichi_cpu, spec, allowed):
     from pbf_cli.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(default_mode(spec))))
@@ -94,7 +95,7 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec):
     s.density_ratio.from_numpy(density.astype(np.float32))
     s.predicted.copy_from(s.positions)
     coarse.splat(s.positions, s.density_ratio)
-    coarse.classify()
+    coarse.classify(allowed)  # 0 before the loop; the error target with the first pass's
     assert coarse.solve()
 
     origin, cell = np.array(coarse.origin), coarse.cell
@@ -102,9 +103,10 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec):
                                      for a, n in enumerate(coarse.shape)], indexing="ij"), -1)
     hi = np.array(sim.scene.domain.max)
     solid = ((centres < np.array(sim.scene.domain.min)) | (centres > hi)).any(-1)
-    phi = numpy_phi(x, density, origin, cell, coarse.shape, coarse.fill, solid)
+    phi = numpy_phi(x, density, origin, cell, coarse.shape, coarse.fill, solid, allowed)
     assert phi.max() > 1e-3 * cell * cell * 0.01  # a real potential, not zeros
-    np.testing.assert_allclose(coarse.phi.to_numpy(), phi, rtol=1e-4, atol=1e-6 * phi.max())
+    # float32 cell means, the target subtracted from them: a few 1e-4 of the potential
+    np.testing.assert_allclose(coarse.phi.to_numpy(), phi, rtol=5e-4, atol=1e-6 * phi.max())
     assert (coarse.kind.to_numpy() == 0).any() and (coarse.kind.to_numpy() == 1).any()
 
     coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)
@@ -128,7 +130,7 @@ def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):
     s.density_ratio.from_numpy(np.full(sim.n, 0.999, np.float32))
     s.predicted.copy_from(s.positions)
     s.coarse.splat(s.positions, s.density_ratio)
-    s.coarse.classify()
+    s.coarse.classify(0.0)
     assert not s.coarse.solve()  # no compressed cell: no sweeps, and step() does not move
     assert not s.coarse.phi.to_numpy().any()
     s.coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)  # nor would the move with phi = 0
@@ -151,7 +153,7 @@ def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
     before = s.compression_sum[None] * 1e-9 / s.n
     assert before > 0.005
     s.coarse.splat(s.predicted, s.density_ratio)
-    s.coarse.classify()
+    s.coarse.classify(0.0)
     assert s.coarse.solve()
     s.coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)
     s.compute_lambdas(s.grid.neighbours, True)

@@ -48,12 +48,13 @@ CELL_COMPRESSION_CAP = 0.05
 # faster too; a quarter: 9 % slower than half, and half moves the Martin & Moyce front errors
 # by at most 0.5 points from aeba429's: README, "Accuracy and validation").
 STRENGTH = 0.5
-# The fraction of -grad phi applied with the first correction, phi from the densities the
-# first lambda pass measured (not a prediction: the full move, and more, as the Jacobi step
-# that goes with it leaves the bulk mostly to the grid). One paired second of the headline:
-# 1.5 ran 2 % faster than 1.0 (14.45 against 14.73 s/s, with the local peak passes of
-# pbf.py); with them and one ring, the whole 0.83 of the time without both.
-MEASURED_STRENGTH = 1.5
+# The fraction of -grad phi applied as a substep's first correction, phi from the densities the
+# first lambda pass measured above the error target (what the loop must remove; not a
+# prediction, so the full move). Paired headline seconds (README, "Speed at equal error"): 1.25
+# and 1.5 ran 2 % and 5 % faster than 1.0, but left a resting 3D tank livelier (max speed over
+# the last frames 0.14 and 0.22 against 0.12 m/s); the same move on all the compression (no
+# target subtracted), or added to that correction's Jacobi step, lifted the tank by 1-3 %.
+MEASURED_STRENGTH = 1.0
 
 
 def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
@@ -108,9 +109,9 @@ class CoarseCorrection:
             ti.atomic_add(self.total[c], ti.cast((density_ratio[i] - 1.0) * FIXED_POINT, ti.i64))
 
     @ti.kernel
-    def classify(self):
-        """Air, fluid or solid (centre beyond a wall or the pusher), C h_c^2, and
-        the list of fluid cells."""
+    def classify(self, allowed: ti.f32):
+        """Air, fluid or solid (centre beyond a wall or the pusher), C h_c^2 with C the cell's
+        compression above `allowed`, and the list of fluid cells."""
         self.n_fluid[None] = 0
         self.has_source[None] = 0
         for c in ti.grouped(self.count):
@@ -124,7 +125,8 @@ class CoarseCorrection:
             if self.boundary.beyond_walls(centre):
                 kind = 2
             self.kind[c] = kind
-            source = ti.select(kind == 1, ti.min(ti.max(mean, 0.0), CELL_COMPRESSION_CAP), 0.0)
+            source = ti.select(kind == 1, ti.min(ti.max(mean - allowed, 0.0), CELL_COMPRESSION_CAP),
+                               0.0)
             self.source[c] = source * self.cell * self.cell
             self.phi[c] = 0.0
             self.phi_next[c] = 0.0

@@ -197,9 +197,9 @@ class PBFSolver:
         `max_peak`, the target also asks that no particle be compressed by more than that. A
         loop that runs out of `iterations` has not met the target. With the coarse correction,
         the prediction is first moved by the coarse grid's solve of the committed state's bulk
-        compression, the first correction adds the solve of what the first pass measured, and
-        once the mean is met, what only the peak bound still asks is done by local passes
-        (counted in `local_passes`, not in the corrections)."""
+        compression, the first correction is the coarse solve of what the first pass measured
+        above the target, and once the mean is met, what only the peak bound still asks is
+        done by local passes (counted in `local_passes`, not in the corrections)."""
         coarse = self.coarse
         if coarse is not None:
             # the committed state's compression: the densities its last pass measured
@@ -208,7 +208,7 @@ class PBFSolver:
         self.grid.build(self.predicted, self.reorder_particles)
         nbrs = self.grid.neighbours
         if coarse is not None:
-            coarse.classify()
+            coarse.classify(0.0)
             if coarse.solve():
                 coarse.displace(self.predicted, self.ids, self.tick, STRENGTH)
         used, error, met = 0, -1.0, max_error is None
@@ -251,15 +251,17 @@ class PBFSolver:
                 self.apply_local_deltas(nbrs, self.tick, it + 1)
                 self.local_passes += 1
                 continue
-            # The first pass measured the prediction: its bulk is solved on the coarse grid too.
-            bulk = coarse is not None and used == 0 and self.solve_measured_bulk()
+            # The first correction is the coarse grid's: the bulk of what the first pass
+            # measured above the target (the loop is left the local rest).
+            if coarse is not None and used == 0 and self.solve_measured_bulk(max_error):
+                coarse.displace(self.predicted, self.ids, self.tick, MEASURED_STRENGTH)
+                used += 1
+                continue
             if rho is not None:
                 omega = 1.0 if k == 0 else (2.0 / (2.0 - rho * rho) if k == 1
                                             else 4.0 / (4.0 - rho * rho * omega))
                 k += 1
             self.apply_position_deltas(nbrs, self.tick, it + 1, omega if rho is not None else 1.0)
-            if bulk:
-                coarse.displace(self.predicted, self.ids, self.tick, MEASURED_STRENGTH)
             used += 1
         self.update_velocities(dt)
         if self.terms.vorticity_epsilon is not None:
@@ -271,11 +273,11 @@ class PBFSolver:
         self.tick += 1
         return used, error, met
 
-    def solve_measured_bulk(self) -> bool:
-        """The coarse potential of the densities the last lambda pass measured; False where no
-        cell is compressed."""
+    def solve_measured_bulk(self, target: float | None) -> bool:
+        """The coarse potential of the compression above `target` that the last lambda pass
+        measured; False where no cell is compressed past it."""
         self.coarse.splat(self.predicted, self.density_ratio)
-        self.coarse.classify()
+        self.coarse.classify(target or 0.0)
         return self.coarse.solve()
 
     def max_speed(self) -> float:
