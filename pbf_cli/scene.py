@@ -183,6 +183,9 @@ TARGET_RELAXATION = 0.25
 FIXED_RELAXATION = 1.0
 
 
+COARSE_REVISION = 2  # in the identity hash of a scene that runs the coarse correction
+
+
 def coarse_by_default(dim: int, has_obstacles: bool) -> bool:
     """Whether the error-target mode runs the coarse-grid correction unless the scene says:
     in 3D without obstacles. Not with obstacles: cells of 2h do not resolve them
@@ -349,6 +352,10 @@ class Scene:
         d["scene"].pop("frames")
         d["scene"].pop("name")
         d["output"].pop("checkpoint_every")
+        if d["solver"].get("coarse_correction"):
+            # The coarse correction's second level (solver/pbf.py, TWO_LEVEL_FROM) changed what
+            # the key runs in 1cbae82's scenes: a run it started must not be resumed by this one.
+            d["solver"]["coarse_revision"] = COARSE_REVISION
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

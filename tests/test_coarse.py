@@ -8,6 +8,7 @@ bytes on 1 and 2 threads (the cell sums are integers).
 """
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -241,3 +242,40 @@ def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to
     np.testing.assert_array_equal(local[0], full[0])
     np.testing.assert_array_equal(local[1], full[1])
     assert local[2:] == full[2:]
+
+
+def test_a_run_of_the_first_coarse_correction_does_not_resume_on_this_one():
+    """1cbae82 ran the coarse step before the loop only; this release adds its second level
+    from 20,000 particles under the same key, so the identity hash of a scene that runs it
+    moved (`paper_3d`'s was c016b825...; its frames below 20,000 particles are unchanged), and
+    a scene without it keeps its hash."""
+    from pbf_cli.scene import load_scene
+
+    scene = load_scene(ROOT / "configs" / "paper_3d.toml")
+    assert scene.solver.coarse_correction
+    assert scene.physics_hash() != (
+        "c016b825addaf9a507b33330de0502077fcf09ca09914a22271914fbaff8947c")
+    text = (ROOT / "configs" / "paper_2d.toml").read_text()
+    assert parse_scene(text, "paper_2d").physics_hash() == (
+        "e8d4e45a0a1c89b24a864ae1161736b07226861c52da9b767aac264f44c3cb70")  # 2ce1975's
+
+
+def test_two_level_default_is_the_same_bytes_on_one_and_two_threads(tmp_path):
+    """A 3D scene past TWO_LEVEL_FROM in the default mode: the coarse solve of the first pass
+    and the local peak passes (their lists are filled in thread order) leave every byte equal."""
+    from pbf_cli.solver.pbf import TWO_LEVEL_FROM
+
+    spec = copy.deepcopy(TINY_3D)
+    for key in ("iterations", "substeps"):
+        spec["solver"].pop(key)
+    spec["scene"]["frames"] = 3
+    spec["fluid"]["spacing"] = 0.009
+    path = write_scene(tmp_path / "scene.toml", spec)
+    proc = spawn("run", path, "--out", tmp_path / "one", "--threads", "1", "--quiet")
+    r = pbf("run", path, "--out", tmp_path / "two", "--threads", "2", "--quiet")
+    assert r.exit_code == 0, r.output
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    manifest = json.loads((tmp_path / "two" / "manifest.json").read_text())
+    assert manifest["particles"] >= TWO_LEVEL_FROM
+    assert same_frames(tmp_path / "one", tmp_path / "two") == []

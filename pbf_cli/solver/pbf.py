@@ -63,6 +63,11 @@ REFRESH_ABOVE = 0.05
 # substep against 1.79 (README, "Speed at equal error").
 LOCAL_RINGS = 1
 LOCAL_MIN_GAIN = 0.02
+# The coarse solve of the first pass and the local peak passes run from this many particles:
+# they cost a dozen launches and syncs per substep, and save full passes, whose cost grows
+# with the particles. `paper_3d` (2,500) ran 2.6x slower with them; `dam_break_3d` (59,319)
+# 0.93-0.95x (README, "Speed at equal error"). Below it, the coarse step before the loop only.
+TWO_LEVEL_FROM = 20_000
 
 
 @dataclass(frozen=True)
@@ -146,6 +151,7 @@ class PBFSolver:
             self.remeasured = ti.field(ti.i32, n)  # and those whose density that changes
             self.list_sizes = ti.field(ti.i32, 2)
         self.local_passes = 0  # the last substep's local peak passes (not in its corrections)
+        self.two_level = self.coarse is not None and n >= TWO_LEVEL_FROM
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
     # ------------------------------------------------------------------ state in and out
@@ -197,9 +203,10 @@ class PBFSolver:
         `max_peak`, the target also asks that no particle be compressed by more than that. A
         loop that runs out of `iterations` has not met the target. With the coarse correction,
         the prediction is first moved by the coarse grid's solve of the committed state's bulk
-        compression, the first correction is the coarse solve of what the first pass measured
-        above the target, and once the mean is met, what only the peak bound still asks is
-        done by local passes (counted in `local_passes`, not in the corrections)."""
+        compression; from TWO_LEVEL_FROM particles, the first correction is the coarse solve of
+        what the first pass measured above the target, and once the mean is met, what only the
+        peak bound still asks is done by local passes (counted in `local_passes`, not in the
+        corrections)."""
         coarse = self.coarse
         if coarse is not None:
             # the committed state's compression: the densities its last pass measured
@@ -223,7 +230,7 @@ class PBFSolver:
             else:
                 self.compute_lambdas(nbrs, it == 0 or not self.reuse_denominators)
             can_stop = max_error is not None and used >= min_iterations
-            if rho is not None or can_stop or coarse is not None:
+            if rho is not None or can_stop or self.two_level:
                 # Reading the sum is a sync and a launch: only where it is used.
                 now = self.compression_sum[None] * 1e-9 / self.n
                 peak = self.compression_peak[None]
@@ -242,7 +249,7 @@ class PBFSolver:
                 if error <= max_error and (max_peak is None or peak <= max_peak):
                     met = True
                     break
-            if coarse is not None and max_error is not None and max_peak is not None:
+            if self.two_level and max_error is not None and max_peak is not None:
                 stalled = local and peak > (1.0 - LOCAL_MIN_GAIN) * peak_before
                 local = now <= max_error and peak > max_peak and not stalled
                 peak_before = peak
@@ -253,7 +260,7 @@ class PBFSolver:
                 continue
             # The first correction is the coarse grid's: the bulk of what the first pass
             # measured above the target (the loop is left the local rest).
-            if coarse is not None and used == 0 and self.solve_measured_bulk(max_error):
+            if self.two_level and used == 0 and self.solve_measured_bulk(max_error):
                 coarse.displace(self.predicted, self.ids, self.tick, MEASURED_STRENGTH)
                 used += 1
                 continue
