@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/guard_margins.py [--frames N] [--only NAME,...]
 
-Runs every bundled scene (its first N frames; all of them when N is 0), the validation cases
-(2D dam break at a/20, the hydrostatic tank in 2D and 3D) and, for contrast, the boiling tank
+Runs every bundled scene (its first N frames; all of them when N is 0; a fixed-mode one in the
+default mode too), the validation cases (2D dam break at a/20, the hydrostatic tank in 2D and
+3D, and a 3D tank past the coarse correction's TWO_LEVEL_FROM particles) and, for contrast, the boiling tank
 of issue 8 (fixed 4 substeps x 4 iterations), each with the guard off, and prints the largest
 value each guarded quantity reached over frames 1.. against its bound. The margin column is
 bound / largest value: how many times over a healthy run would have to grow to be stopped.
@@ -62,10 +63,16 @@ def cases(frames: int):
             substeps, iterations = FIXED_BEFORE[path.stem]
             yield f"{path.stem} (fixed {substeps} x {iterations})", dataclasses.replace(
                 sc, solver=sc.solver.as_fixed(substeps, iterations))
+        if not sc.solver.error_target:  # a fixed bundled scene in the default mode too
+            yield f"{path.stem} (default mode)", dataclasses.replace(
+                sc, solver=sc.solver.as_error_target(sc.dim, bool(sc.obstacles)))
     yield "dambreak 2D a/20", v.dambreak_scene(v.DamBreakSetup(dim=2, resolution=20))
     for dim in (2, 3):
         setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
         yield f"tank {dim}D", parse_scene(v.tank_toml(setup), f"tank {dim}D")
+    # past the coarse correction's TWO_LEVEL_FROM (solver/pbf.py): 21,296 particles
+    setup = v.TankSetup(dim=3, resolution=22)
+    yield "tank 3D, 22 deep", parse_scene(v.tank_toml(setup), "tank 3D, 22 deep")
     yield "boiling tank (fixed 4 x 4)", parse_scene(BOILING, "boiling")
 
 
