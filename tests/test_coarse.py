@@ -202,13 +202,15 @@ def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to
     from pbf_cli.runner import Simulation
     from pbf_cli.solver.pbf import LOCAL_RINGS
 
-    sim = Simulation(parse_scene(to_toml(default_mode(TINY_3D))))
+    spec = default_mode(TINY_3D)
+    spec["fluid"]["spacing"] = 0.009  # past TWO_LEVEL_FROM particles
+    sim = Simulation(parse_scene(to_toml(spec)))
     s, d = sim.solver, sim.layout.spacing
-    assert LOCAL_RINGS == 1
+    assert s.two_level and LOCAL_RINGS == 1
     x = s.positions.to_numpy()
     x[:, 1] *= 0.999  # the bulk a little compressed, and three pairs squeezed
     deep = np.argsort(x[:, 1])[: len(x) // 2]
-    for i in deep[[5, 40, 90]]:
+    for i in deep[[5, 400, 9000]]:
         x[i] += 0.3 * d * np.array([1.0, 0.0, 0.0], np.float32)
     s.set_state(x, np.zeros_like(x))
     s.predicted.copy_from(s.positions)

@@ -19,6 +19,8 @@ left them compressed against it (tests/test_obstacles.py), with or without the c
 the obstacle counted as solid.
 
 The loop after it is the same loop to the same target: the grid only gives it a better start.
+From pbf.TWO_LEVEL_FROM particles the grid also makes the loop's first correction, steps 1-3 on
+the compression the loop's first pass measured above the error target (`classify(allowed)`).
 Sums are integer (fixed point), so the result is the same on any thread count.
 """
 
@@ -52,8 +54,9 @@ STRENGTH = 0.5
 # first lambda pass measured above the error target (what the loop must remove; not a
 # prediction, so the full move). Paired headline seconds (README, "Speed at equal error"): 1.25
 # and 1.5 ran 2 % and 5 % faster than 1.0, but left a resting 3D tank livelier (max speed over
-# the last frames 0.14 and 0.22 against 0.12 m/s); the same move on all the compression (no
-# target subtracted), or added to that correction's Jacobi step, lifted the tank by 1-3 %.
+# the last frames 0.14 and 0.22 against 0.12 m/s); on all the compression (no target
+# subtracted) it left the tank livelier too (0.13-0.25 m/s), and added to that correction's
+# Jacobi step instead of replacing it, it lifted the tank by 1-3 %.
 MEASURED_STRENGTH = 1.0
 
 

@@ -146,12 +146,13 @@ class PBFSolver:
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
             self.coarse = CoarseCorrection(dim, model.h, model.spacing, domain_min, extent,
                                            self.boundary)
+        self.two_level = self.coarse is not None and n >= TWO_LEVEL_FROM
+        if self.two_level:
             self.marks = ti.field(ti.i32, n)  # a particle's ring around the peak (0: none)
             self.moving = ti.field(ti.i32, n)  # the particles a local pass moves, any order
             self.remeasured = ti.field(ti.i32, n)  # and those whose density that changes
             self.list_sizes = ti.field(ti.i32, 2)
         self.local_passes = 0  # the last substep's local peak passes (not in its corrections)
-        self.two_level = self.coarse is not None and n >= TWO_LEVEL_FROM
         self.tick = 0  # substeps taken: the counter the boundary jitter hashes
 
     # ------------------------------------------------------------------ state in and out
