@@ -59,8 +59,9 @@ REFRESH_ABOVE = 0.05
 # needs moves only the particles above it and LOCAL_RINGS rings of neighbours (and remeasures
 # one ring more); one that takes less than LOCAL_MIN_GAIN off the peak hands over to a full
 # pass (a cluster held in by still particles can settle into a balance with its peak above the
-# bound, which only they can undo). Without a ring the peak stalled: 3.07 full passes a
-# substep against 1.79 (README, "Speed at equal error").
+# bound, which only they can undo). Without a ring the peak stalled (3.07 full passes a
+# substep against 1.79 with one ring, on a first version of the second level; two rings: each
+# local pass cost twice as much, for no fewer full passes).
 LOCAL_RINGS = 1
 LOCAL_MIN_GAIN = 0.02
 # The coarse solve of the first pass and the local peak passes run from this many particles:
