@@ -203,7 +203,7 @@ def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to
     from pbf_cli.solver.pbf import LOCAL_RINGS
 
     spec = default_mode(TINY_3D)
-    spec["fluid"]["spacing"] = 0.009  # past TWO_LEVEL_FROM particles
+    spec["fluid"]["spacing"] = 0.0065  # past TWO_LEVEL_FROM particles
     sim = Simulation(parse_scene(to_toml(spec)))
     s, d = sim.solver, sim.layout.spacing
     assert s.two_level and LOCAL_RINGS == 1
@@ -248,8 +248,8 @@ def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to
 
 def test_a_run_of_the_first_coarse_correction_does_not_resume_on_this_one():
     """1cbae82 ran the coarse step before the loop only; this release adds its second level
-    from 20,000 particles under the same key, so the identity hash of a scene that runs it
-    moved (`paper_3d`'s was c016b825...; its frames below 20,000 particles are unchanged), and
+    from 50,000 particles under the same key, so the identity hash of a scene that runs it
+    moved (`paper_3d`'s was c016b825...; its frames below 50,000 particles are unchanged), and
     a scene without it keeps its hash."""
     from pbf_cli.scene import load_scene
 
@@ -271,7 +271,7 @@ def test_two_level_default_is_the_same_bytes_on_one_and_two_threads(tmp_path):
     for key in ("iterations", "substeps"):
         spec["solver"].pop(key)
     spec["scene"]["frames"] = 3
-    spec["fluid"]["spacing"] = 0.009
+    spec["fluid"]["spacing"] = 0.0065
     path = write_scene(tmp_path / "scene.toml", spec)
     proc = spawn("run", path, "--out", tmp_path / "one", "--threads", "1", "--quiet")
     r = pbf("run", path, "--out", tmp_path / "two", "--threads", "2", "--quiet")

@@ -65,10 +65,12 @@ REFRESH_ABOVE = 0.05
 LOCAL_RINGS = 1
 LOCAL_MIN_GAIN = 0.02
 # The coarse solve of the first pass and the local peak passes run from this many particles:
-# they cost a dozen launches and syncs per substep, and save full passes, whose cost grows
-# with the particles. `paper_3d` (2,500) ran 2.6x slower with them; `dam_break_3d` (59,319)
-# 0.93-0.95x (README, "Speed at equal error"). Below it, the coarse step before the loop only.
-TWO_LEVEL_FROM = 20_000
+# they cost a dozen launches and syncs and a second coarse solve (its grid spans the domain)
+# per substep, and save full passes, whose cost grows with the particles. `dam_break_3d` with
+# 8,000 / 15,000 / 30,000 / 45,000 / 59,319 / 100,000 particles took 1.9-2.0 / 1.42-1.48 /
+# 1.15 / 0.98-0.99 / 0.93-0.95 / 0.86-0.87x the time with them (README, "Speed at equal
+# error"). Below it, the coarse step before the loop only.
+TWO_LEVEL_FROM = 50_000
 
 
 @dataclass(frozen=True)
