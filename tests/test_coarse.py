@@ -162,21 +162,28 @@ def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
     assert after < 0.9 * before, (before, after)
 
 
-def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
+def run_on_one_and_two_threads(tmp_path, frames, **fluid):
+    """TINY_3D with no error-target keys (the coarse step on), run with 1 and 2 threads; the
+    second run's manifest, once both frame sets are found byte for byte equal."""
     spec = copy.deepcopy(TINY_3D)
-    for key in ("iterations", "substeps"):  # a 3D scene with no error-target keys: coarse on
+    for key in ("iterations", "substeps"):
         spec["solver"].pop(key)
-    spec["scene"]["frames"] = 8
+    spec["scene"]["frames"] = frames
+    spec["fluid"].update(fluid)
     path = write_scene(tmp_path / "scene.toml", spec)
     proc = spawn("run", path, "--out", tmp_path / "one", "--threads", "1", "--quiet")
     r = pbf("run", path, "--out", tmp_path / "two", "--threads", "2", "--quiet")
     assert r.exit_code == 0, r.output
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
-    manifest = (tmp_path / "two" / "manifest.json").read_text()
-    assert '"coarse_correction": true' in manifest
-    assert len(list((tmp_path / "two").glob("*.ply"))) >= 8
+    assert len(list((tmp_path / "two").glob("*.ply"))) >= frames
     assert same_frames(tmp_path / "one", tmp_path / "two") == []
+    return json.loads((tmp_path / "two" / "manifest.json").read_text())
+
+
+def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
+    manifest = run_on_one_and_two_threads(tmp_path, 8)
+    assert manifest["scene"]["solver"]["coarse_correction"] is True
 
 
 def test_scenes_with_obstacles_run_without_it():
@@ -267,17 +274,5 @@ def test_two_level_default_is_the_same_bytes_on_one_and_two_threads(tmp_path):
     and the local peak passes (their lists are filled in thread order) leave every byte equal."""
     from pbf_cli.solver.pbf import TWO_LEVEL_FROM
 
-    spec = copy.deepcopy(TINY_3D)
-    for key in ("iterations", "substeps"):
-        spec["solver"].pop(key)
-    spec["scene"]["frames"] = 3
-    spec["fluid"]["spacing"] = 0.0065
-    path = write_scene(tmp_path / "scene.toml", spec)
-    proc = spawn("run", path, "--out", tmp_path / "one", "--threads", "1", "--quiet")
-    r = pbf("run", path, "--out", tmp_path / "two", "--threads", "2", "--quiet")
-    assert r.exit_code == 0, r.output
-    _, err = proc.communicate(timeout=600)
-    assert proc.returncode == 0, err
-    manifest = json.loads((tmp_path / "two" / "manifest.json").read_text())
+    manifest = run_on_one_and_two_threads(tmp_path, 3, spacing=0.0065)
     assert manifest["particles"] >= TWO_LEVEL_FROM
-    assert same_frames(tmp_path / "one", tmp_path / "two") == []
