@@ -486,8 +486,13 @@ class PBFSolver:
         for i in range(self.n):
             constraint = self.update_lambda(nbrs, i, fresh)
             if ti.static(self.terms.track_error):
-                self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
-                ti.atomic_max(self.compression_peak[None], constraint)
+                self.add_compression(constraint)
+
+    @ti.func
+    def add_compression(self, constraint):
+        """Into the mean's fixed-point sum and the peak (both order-free)."""
+        self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
+        ti.atomic_max(self.compression_peak[None], constraint)
 
     @ti.kernel
     def select_local_pass(self, nbrs: ti.template(), peak: ti.f32):
@@ -525,9 +530,7 @@ class PBFSolver:
         self.compression_sum[None] = 0
         self.compression_peak[None] = 0.0
         for i in range(self.n):
-            constraint = ti.max(self.density_ratio[i] - 1.0, 0.0)
-            self.compression_sum[None] += ti.cast(constraint * 1e9, ti.i64)
-            ti.atomic_max(self.compression_peak[None], constraint)
+            self.add_compression(ti.max(self.density_ratio[i] - 1.0, 0.0))
 
     @ti.func
     def pair_weight(self, i, j, w):
