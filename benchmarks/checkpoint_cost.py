@@ -112,15 +112,18 @@ def main() -> None:
     def atomic_scatter():
         for k in range(grid.table_size):
             cursor[k] = grid.table_start[k]
+            grid.table_count[k] = 0  # as the serial sort leaves them
         for i in range(n):
             slot = ti.atomic_add(cursor[grid.keys[i]], 1)
             order[slot] = i
 
     def serial_sort():
+        grid.count_cell_keys(sim.solver.positions)
         grid.sort_into_cells()
         ti.sync()
 
     def parallel_scatter():
+        grid.count_cell_keys(sim.solver.positions)
         atomic_scatter()
         ti.sync()
 
@@ -128,15 +131,14 @@ def main() -> None:
         sim.solver.step(dt, scene.solver.iterations)
         ti.sync()
 
-    grid.count_cell_keys(sim.solver.positions)
     serial_sort()
     parallel_scatter()
     reps = max(args.repeats, 5)
     t_serial = median_time(serial_sort, reps)
     t_parallel = median_time(parallel_scatter, reps)
     t_step = median_time(substep, 3)
-    print(f"deterministic cell sort (serial prefix sum + stable scatter): {t_serial * 1e3:.2f} ms; "
-          f"parallel atomic scatter (not deterministic, no prefix sum): "
+    print(f"deterministic cell sort (counts, serial prefix sum + stable scatter): {t_serial * 1e3:.2f} ms; "
+          f"counts and a parallel atomic scatter (not deterministic, no prefix sum): "
           f"{t_parallel * 1e3:.2f} ms; one substep ({scene.solver.iterations} iterations): "
           f"{t_step * 1e3:.1f} ms -> determinism costs "
           f"{(t_serial - t_parallel) / t_step * 100:.1f} % of a substep")

@@ -109,6 +109,14 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec, allowed):
     # float32 cell means, the target subtracted from them: a few 1e-4 of the potential
     np.testing.assert_allclose(coarse.phi.to_numpy(), phi, rtol=5e-4, atol=1e-6 * phi.max())
     assert (coarse.kind.to_numpy() == 0).any() and (coarse.kind.to_numpy() == 1).any()
+    # A grid of few fluid cells sweeps in one thread; the parallel sweeps give the same bits.
+    assert coarse.serial
+    serial_phi = coarse.phi.to_numpy()
+    coarse.serial = False
+    coarse.classify(allowed)
+    assert coarse.solve()
+    coarse.serial = True
+    assert np.array_equal(coarse.phi.to_numpy(), serial_phi)
 
     coarse.displace(s.predicted, s.ids, s.tick, C.STRENGTH)
     moved = s.predicted.to_numpy() - s.positions.to_numpy()
@@ -121,6 +129,34 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec, allowed):
     np.testing.assert_allclose(moved[free], expected[free], rtol=2e-3,
                                atol=2e-3 * np.abs(expected).max())
     assert np.abs(moved).max() > 1e-4 * sim.layout.spacing
+
+
+def test_the_serial_sweeps_give_the_parallel_sweeps_bits(taichi_cpu):
+    """A grid of few fluid cells sweeps in one thread (one launch); a big grid sweeps in
+    parallel loops. Both must give the same phi, in the fluid and in the solid cells a pusher
+    makes (phi carried into them from their open neighbours)."""
+    from pbf_cli.runner import Simulation
+
+    sim = Simulation(parse_scene(to_toml(default_mode(TINY_3D))))
+    s, coarse = sim.solver, sim.solver.coarse
+    lo, hi = list(sim.scene.domain.min), list(sim.scene.domain.max)
+    hi[0] = 0.7 * hi[0]  # the pusher moved in: the cells past it are solid
+    s.set_walls(lo, hi)
+    x = s.positions.to_numpy()
+    x[:, 0] *= 0.68
+    s.set_state(x, np.zeros_like(x))
+    depth = 1.0 - x[:, 1] / x[:, 1].max()
+    s.density_ratio.from_numpy((1.0 + 0.03 * depth).astype(np.float32))
+    phis = {}
+    for serial in (True, False):
+        coarse.serial = serial
+        coarse.splat(s.positions, s.density_ratio)
+        coarse.classify(0.0)
+        assert coarse.solve()
+        phis[serial] = coarse.phi.to_numpy()
+    solid = coarse.kind.to_numpy() == 2
+    assert (phis[True][solid] > 0).any()  # the extension into the solid cells ran
+    assert np.array_equal(phis[True], phis[False])
 
 
 def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):

@@ -39,6 +39,10 @@ FLUID_FILL = 0.75
 AIR_BELOW = 0.02
 FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
 MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without it
+# The sweeps run in one thread when the fluid fills fewer cells than this (estimated from the
+# particles at rest spacing): a serial sweep costs ~20 ns a cell here, a parallel one a
+# dispatch and a barrier (35-80 us) plus half that.
+SERIAL_BELOW_CELLS = 4000
 # A cell's compression counts up to this: the grid is for the bulk near rest, and a pile-up far
 # from it (every particle in one cell: tests/test_hard_cases.py) is left to the Jacobi loop,
 # where a full-strength coarse push flung it apart.
@@ -72,12 +76,13 @@ def coarse_fits(n: int, domain_extent, h: float) -> bool:
 
 @ti.data_oriented
 class CoarseCorrection:
-    def __init__(self, dim: int, h: float, spacing: float, origin, extent, boundary):
+    def __init__(self, dim: int, n: int, h: float, spacing: float, origin, extent, boundary):
         self.dim = dim
         self.cell = float(CELL_RADII * h)
         self.origin = [float(o) for o in origin]
         self.shape = coarse_shape(extent, h)
         self.fill = int(math.ceil(FLUID_FILL * (self.cell / spacing) ** dim))
+        self.serial = n / (self.cell / spacing) ** dim < SERIAL_BELOW_CELLS
         self.boundary = boundary
         self.count = ti.field(ti.i32, self.shape)
         self.total = ti.field(ti.i64, self.shape)
@@ -90,6 +95,8 @@ class CoarseCorrection:
         # result does not.
         self.fluid_cells = ti.Vector.field(dim, ti.i32, math.prod(self.shape))
         self.n_fluid = ti.field(ti.i32, ())
+        self.solid_cells = ti.Vector.field(dim, ti.i32, math.prod(self.shape))  # any order too
+        self.n_solid = ti.field(ti.i32, ())
         self.has_source = ti.field(ti.i32, ())  # any cell compressed (max: order-free)
 
     @ti.func
@@ -116,6 +123,7 @@ class CoarseCorrection:
         """Air, fluid or solid (centre beyond a wall or the pusher), C h_c^2 with C the cell's
         compression above `allowed`, and the list of fluid cells."""
         self.n_fluid[None] = 0
+        self.n_solid[None] = 0
         self.has_source[None] = 0
         for c in ti.grouped(self.count):
             centre = ti.Vector.zero(ti.f32, self.dim)
@@ -133,6 +141,8 @@ class CoarseCorrection:
             self.source[c] = source * self.cell * self.cell
             self.phi[c] = 0.0
             self.phi_next[c] = 0.0
+            if kind == 2:
+                self.solid_cells[ti.atomic_add(self.n_solid[None], 1)] = c
             if kind == 1:
                 self.fluid_cells[ti.atomic_add(self.n_fluid[None], 1)] = c
                 if source > 0.0:
@@ -162,22 +172,40 @@ class CoarseCorrection:
             dst[c] = (acc + self.source[c]) / ti.max(n, 1)
 
     @ti.kernel
+    def sweep_all(self):
+        """All SWEEPS Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi ...), then phi into
+        the solid cells, in one thread and one launch: the fluid cells are few (about 800 in
+        `dam_break_3d`, 16 us a sweep), and a parallel loop per sweep cost a dispatch and a
+        barrier each (35-80 us here). A sweep reads only the sweep before, so the result is
+        the parallel sweeps' bit for bit."""
+        ti.loop_config(serialize=True)
+        for _ in range(SWEEPS // 2):
+            self.sweep(self.phi, self.phi_next)
+            self.sweep(self.phi_next, self.phi)
+        ti.loop_config(serialize=True)
+        for k in range(self.n_solid[None]):
+            self.extend_into_solid(self.solid_cells[k])
+
+    @ti.kernel
     def sweep_some(self):
-        """SWEEPS_PER_LAUNCH Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi ...). A
-        kernel of all SWEEPS, unrolled, took seconds to compile in every scene."""
+        """SWEEPS_PER_LAUNCH parallel Jacobi sweeps, for grids with many fluid cells. A kernel
+        of all SWEEPS, unrolled, took seconds to compile in every scene."""
         for _ in ti.static(range(SWEEPS_PER_LAUNCH // 2)):
             self.sweep(self.phi, self.phi_next)
             self.sweep(self.phi_next, self.phi)
 
-    @ti.kernel
-    def extend_into_solids(self):
+    @ti.func
+    def extend_into_solid(self, c):
         """A solid cell takes the mean phi of its open neighbours, so that the interpolated
         gradient has no part into the solid (no flux; with phi = 0 there, it pushed the fluid
         against the solid and left it compressed there)."""
-        for c in ti.grouped(self.phi):
-            if self.kind[c] == 2:
-                acc, n = self.open_neighbours(self.phi, c)
-                self.phi[c] = acc / ti.max(n, 1)
+        acc, n = self.open_neighbours(self.phi, c)
+        self.phi[c] = acc / ti.max(n, 1)
+
+    @ti.kernel
+    def extend_into_solids(self):
+        for k in range(self.n_solid[None]):
+            self.extend_into_solid(self.solid_cells[k])
 
     def solve(self) -> bool:
         """phi from the sources; False (nothing to move, nothing done) where no cell is
@@ -185,6 +213,9 @@ class CoarseCorrection:
         pays two launches for the coarse step, not the sweeps."""
         if self.has_source[None] == 0:
             return False
+        if self.serial:
+            self.sweep_all()
+            return True
         for _ in range(SWEEPS // SWEEPS_PER_LAUNCH):
             self.sweep_some()
         self.extend_into_solids()

@@ -31,8 +31,11 @@ class NeighbourGrid:
         self.keys = ti.field(ti.i32, n)
         self.sorted_keys = ti.field(ti.i32, n)
         self.order = ti.field(ti.i32, n)  # sorted slot -> previous particle index
+        # Particles per slot, counted for the next sort (zero between sorts), and the sorted
+        # range of slot k: table_start[k] .. table_start[k + 1].
         self.table_count = ti.field(ti.i32, self.table_size)
-        self.table_start = ti.field(ti.i32, self.table_size)
+        self.table_start = ti.field(ti.i32, self.table_size + 1)
+        self.cursor = ti.field(ti.i32, self.table_size)  # the scatter's write position per slot
         self.neighbour_count = ti.field(ti.i32, n)
         self.max_neighbours = ti.field(ti.i32, ())
         self.capacity = 0
@@ -75,8 +78,7 @@ class NeighbourGrid:
 
     @ti.kernel
     def count_cell_keys(self, positions: ti.template()):
-        for k in self.table_count:
-            self.table_count[k] = 0
+        """Each particle's slot, and the particles per slot (the last sort left the counts 0)."""
         for i in range(self.n):
             key = self.key_of(self.cell_of(positions[i]))
             self.keys[i] = key
@@ -84,27 +86,23 @@ class NeighbourGrid:
 
     @ti.kernel
     def sort_into_cells(self):
-        """Prefix sum, then a stable scatter in particle order (serial: it fixes the order)."""
+        """Prefix sum (the counts zeroed for the next sort as it goes), then a stable scatter in
+        particle order: one thread, which fixes the order, and one dispatch."""
         ti.loop_config(serialize=True)
-        for k in range(self.table_size):
+        for _ in range(1):
             start = 0
-            if k > 0:
-                start = self.table_start[k - 1] + self.table_count[k - 1]
-            self.table_start[k] = start
-        for k in self.table_count:
-            self.table_count[k] = self.table_start[k]  # reused as each slot's write cursor
-        ti.loop_config(serialize=True)
-        for i in range(self.n):
-            key = self.keys[i]
-            slot = self.table_count[key]
-            self.table_count[key] = slot + 1
-            self.order[slot] = i
-            self.sorted_keys[slot] = key
-        for k in self.table_count:
-            end = self.n
-            if k + 1 < self.table_size:
-                end = self.table_start[k + 1]
-            self.table_count[k] = end - self.table_start[k]
+            for k in range(self.table_size):
+                self.table_start[k] = start
+                self.cursor[k] = start
+                start += self.table_count[k]
+                self.table_count[k] = 0
+            self.table_start[self.table_size] = start
+            for i in range(self.n):
+                key = self.keys[i]
+                slot = self.cursor[key]
+                self.cursor[key] = slot + 1
+                self.order[slot] = i
+                self.sorted_keys[slot] = key
 
     @ti.func
     def append(self, neighbours: ti.template(), i, j, near, count):
@@ -145,8 +143,7 @@ class NeighbourGrid:
                         cj[last] = lo
                         start = self.table_start[self.key_of(cj)]
                         cj[last] = hi
-                        key_hi = self.key_of(cj)
-                        end = self.table_start[key_hi] + self.table_count[key_hi]
+                        end = self.table_start[self.key_of(cj) + 1]
                         for j in range(start, end):
                             near = j != i and (xi - positions[j]).norm_sqr() < self.h * self.h
                             count = self.append(neighbours, i, j, near, count)
@@ -154,8 +151,7 @@ class NeighbourGrid:
                         for c_last in range(lo, hi + 1):
                             cj[last] = c_last
                             key = self.key_of(cj)
-                            start = self.table_start[key]
-                            for j in range(start, start + self.table_count[key]):
+                            for j in range(self.table_start[key], self.table_start[key + 1]):
                                 # A hash slot can hold several cells: take each particle once.
                                 near = j != i and (xi - positions[j]).norm_sqr() < self.h * self.h \
                                     and (self.cell_of(positions[j]) == cj).all()

@@ -153,9 +153,9 @@ def estimate_memory(dim: int, n: int, spacing: float, kernel_ratio: float,
     cells = math.prod(max(int(math.ceil(s / h)), 1) for s in domain_size)
     _, slots = cell_table_size(n, cells)
     list_slots = -(-neighbour_capacity(rest) // 8) * 8  # whole vectors (grid.LANES)
-    per_particle = 4 * (6 * dim + 8 + list_slots + (3 if vorticity else 0))
+    per_particle = 4 * (8 * dim + 8 + list_slots + (3 if vorticity else 0))
     host = 8 * n * (3 * dim + 4)  # NumPy copies of a frame (float64 worst case) and its PLY
-    return int(n * per_particle + 8 * slots + host + 64 * 2**20)
+    return int(n * per_particle + 12 * slots + host + 64 * 2**20)
 
 
 def estimated_compression(gravity: float, dt: float, spacing: float, depth: float,

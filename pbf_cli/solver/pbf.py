@@ -121,9 +121,11 @@ class PBFSolver:
         self.velocities = ti.Vector.field(dim, ti.f32, n)
         self.deltas = ti.Vector.field(dim, ti.f32, n)
         self.wall_gradients = ti.Vector.field(dim, ti.f32, n)
-        self.scratch = ti.Vector.field(dim, ti.f32, n)
+        self.scratch_positions = ti.Vector.field(dim, ti.f32, n)
         self.ids = ti.field(ti.i32, n)
         self.scratch_ids = ti.field(ti.i32, n)
+        self.scratch_predicted = ti.Vector.field(dim, ti.f32, n)  # the reordering's copies
+        self.scratch_velocities = ti.Vector.field(dim, ti.f32, n)
         self.lambdas = ti.field(ti.f32, n)
         self.reuse_denominators = terms.reuse_denominators
         if self.reuse_denominators:
@@ -147,7 +149,7 @@ class PBFSolver:
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
-            self.coarse = CoarseCorrection(dim, model.h, model.spacing, domain_min, extent,
+            self.coarse = CoarseCorrection(dim, n, model.h, model.spacing, domain_min, extent,
                                            self.boundary)
         self.two_level = self.coarse is not None and n >= TWO_LEVEL_FROM
         if self.two_level:
@@ -380,20 +382,20 @@ class PBFSolver:
     def reorder_particles(self, order) -> None:
         self.reorder_by_cell(order)
 
-    @ti.func
-    def gather(self, f: ti.template(), scratch: ti.template(), order: ti.template()):
-        for k in range(self.n):
-            scratch[k] = f[order[k]]
-        for k in range(self.n):
-            f[k] = scratch[k]
-
     @ti.kernel
     def reorder_by_cell(self, order: ti.template()):
-        """Particle state into cell order, in one launch (launches cost ~0.15 ms here)."""
-        self.gather(self.positions, self.scratch, order)
-        self.gather(self.predicted, self.scratch, order)
-        self.gather(self.velocities, self.scratch, order)
-        self.gather(self.ids, self.scratch_ids, order)
+        """Particle state into cell order: one loop gathers every field, one copies it back
+        (a loop per field and pass cost a dispatch each, ~35-80 us here)."""
+        for k in range(self.n):
+            self.scratch_positions[k] = self.positions[order[k]]
+            self.scratch_predicted[k] = self.predicted[order[k]]
+            self.scratch_velocities[k] = self.velocities[order[k]]
+            self.scratch_ids[k] = self.ids[order[k]]
+        for k in range(self.n):
+            self.positions[k] = self.scratch_positions[k]
+            self.predicted[k] = self.scratch_predicted[k]
+            self.velocities[k] = self.scratch_velocities[k]
+            self.ids[k] = self.scratch_ids[k]
 
     @ti.func
     def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
