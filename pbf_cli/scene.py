@@ -356,13 +356,6 @@ class Scene:
             # The coarse correction's second level (solver/pbf.py, TWO_LEVEL_FROM) changed what
             # the key runs in 1cbae82's scenes: a run it started must not be resumed by this one.
             d["solver"]["coarse_revision"] = COARSE_REVISION
-        from .solver.model import LAST_AXIS_BINS  # NumPy only, no Taichi
-
-        bins = LAST_AXIS_BINS[self.dim]
-        if bins > 1:
-            # The neighbour grid's bins change the lists' order, so the float sums' bits: a run
-            # of a release with cells of h (3D before 2026-12-19) must not be resumed by this one.
-            d["solver"]["neighbour_bins"] = bins
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

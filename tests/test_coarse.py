@@ -300,9 +300,6 @@ def test_a_run_of_the_first_coarse_correction_does_not_resume_on_this_one():
     assert scene.solver.coarse_correction
     assert scene.physics_hash() != (
         "c016b825addaf9a507b33330de0502077fcf09ca09914a22271914fbaff8947c")
-    # and again with the neighbour grid's bins (3D; 64417cb's hash below)
-    assert scene.physics_hash() != (
-        "aa1c4064a6cf72c60ba20f21a8b86776991a7b96fef2489fea66917d4597667e")
     text = (ROOT / "configs" / "paper_2d.toml").read_text()
     assert parse_scene(text, "paper_2d").physics_hash() == (
         "e8d4e45a0a1c89b24a864ae1161736b07226861c52da9b767aac264f44c3cb70")  # 2ce1975's

@@ -27,8 +27,7 @@ def _points(dim, huge, seed):
     face[20:, 0] = extent[0]  # on the upper face: the last cell, not one past it
     parts.append(face)
     pts = np.clip(np.concatenate(parts), 0.0, extent)
-    # A few past the faces, near one another: cell_of clamps them into the edge cells, which
-    # find_neighbours must treat as reaching to infinity.
+    # A few past the faces, near one another: cell_of clamps them into the edge cells.
     outside = rng.uniform(0.0, 1.0, size=(30, dim)) * extent
     outside[:15, -1] = extent[-1] + rng.uniform(0.0, 1.0 * H, 15)
     outside[15:, 0] = -rng.uniform(0.8 * H, 1.0 * H, 15)
@@ -46,25 +45,17 @@ def _brute_force(pts):
     return near, tie
 
 
-@pytest.mark.parametrize("dim, huge, bins", [
-    (2, False, None), (3, False, None), (2, True, None), (3, True, None), (3, False, 1),
-    (3, False, 4), (2, False, 3)],
-    ids=["2d-dense-keys", "3d-dense-keys", "2d-hashed-100m", "3d-hashed-100m",
-         "3d-dense-cells-of-h", "3d-dense-4-bins", "2d-dense-3-bins"])
-def test_neighbours_equal_brute_force(taichi_cpu, dim, huge, bins):
-    """With linear keys the last axis has `bins` bins per h (None: the default for the
-    dimension) and each row is scanned over its chord of the search sphere only."""
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("huge", [False, True], ids=["dense-keys", "hashed-100m"])
+def test_neighbours_equal_brute_force(taichi_cpu, dim, huge):
     import taichi as ti
 
     from pbf_cli.solver.grid import NeighbourGrid
-    from pbf_cli.solver.model import LAST_AXIS_BINS
 
     pts, extent = _points(dim, huge, seed=dim + 10 * huge)
     n = len(pts)
-    grid = NeighbourGrid(dim, n, H, [0.0] * dim, extent.tolist(), capacity=INITIAL_CAPACITY,
-                         last_axis_bins=bins)
+    grid = NeighbourGrid(dim, n, H, [0.0] * dim, extent.tolist(), capacity=INITIAL_CAPACITY)
     assert grid.dense is (not huge)
-    assert grid.bins == (1 if huge else bins or LAST_AXIS_BINS[dim])
     if huge:
         assert grid.table_size <= 4 * n  # memory follows the particle count, not the domain
 

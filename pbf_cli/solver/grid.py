@@ -1,9 +1,5 @@
 """Neighbour search: uniform grid of cell size h, counting sort of cell keys, fixed order, no caps.
 
-With linear keys, the last axis is cut into model.LAST_AXIS_BINS bins per h (2 in 3D): a row
-of cells along it is one slot range, and a particle scans only the bins its search sphere's
-chord reaches in each row (find_neighbours), about half the candidates of whole cells of h.
-
 Cell keys are either the linear cell index (when the domain has few enough cells) or a spatial
 hash into a table of about 2N slots (compact hashing, Ihmsen et al. 2011), so memory follows the
 particle count, never the domain's volume. The counting sort is stable and its scatter runs in
@@ -15,10 +11,11 @@ silent: the true maximum is counted, and the lists are reallocated larger and re
 """
 
 
+import math
 
 import taichi as ti
 
-from .model import LAST_AXIS_BINS, grid_cells
+from .model import cell_table_size
 
 
 LANES = 8  # neighbour lists are read in whole vectors of this many slots (AVX2, f32)
@@ -26,15 +23,11 @@ LANES = 8  # neighbour lists are read in whole vectors of this many slots (AVX2,
 
 @ti.data_oriented
 class NeighbourGrid:
-    def __init__(self, dim: int, n: int, h: float, origin, extent, capacity: int,
-                 last_axis_bins: int | None = None):
+    def __init__(self, dim: int, n: int, h: float, origin, extent, capacity: int):
         self.dim, self.n, self.h = dim, n, float(h)
         self.origin = [float(o) for o in origin]
-        if last_axis_bins is None:
-            last_axis_bins = LAST_AXIS_BINS[dim]
-        self.cells, self.dense, self.table_size = grid_cells(n, h, extent, last_axis_bins)
-        self.bins = last_axis_bins if self.dense else 1  # bins per h along the last axis
-        self.cell_size = [self.h] * (dim - 1) + [self.h / self.bins]
+        self.cells = [max(int(math.ceil(e / h)), 1) for e in extent]
+        self.dense, self.table_size = cell_table_size(n, math.prod(self.cells))
         self.keys = ti.field(ti.i32, n)
         self.sorted_keys = ti.field(ti.i32, n)
         self.order = ti.field(ti.i32, n)  # sorted slot -> previous particle index
@@ -65,14 +58,9 @@ class NeighbourGrid:
     def cell_of(self, x):
         c = ti.Vector.zero(ti.i32, self.dim)
         for a in ti.static(range(self.dim)):
-            c[a] = self.index_along(a, x[a])
+            c[a] = ti.min(ti.max(ti.cast(ti.floor((x[a] - self.origin[a]) / self.h), ti.i32), 0),
+                          self.cells[a] - 1)
         return c
-
-    @ti.func
-    def index_along(self, a: ti.template(), coordinate) -> ti.i32:
-        """The cell index along axis a, clamped into the grid (monotonic in the coordinate)."""
-        return ti.min(ti.max(ti.cast(ti.floor((coordinate - self.origin[a]) / self.cell_size[a]),
-                                     ti.i32), 0), self.cells[a] - 1)
 
     @ti.func
     def key_of(self, c) -> ti.i32:
@@ -128,27 +116,12 @@ class NeighbourGrid:
         neighbours[i * capacity + ti.min(count, capacity - 1)] = j
         return count + ti.select(near, 1, 0)
 
-    @ti.func
-    def row_gap_sq(self, xi, cj):
-        """Squared distance from xi to the row of cells cj along the last axis (the first axes'
-        slabs; an edge cell holds the particles clamped into it, so it reaches to infinity)."""
-        gap_sq = 0.0
-        for a in ti.static(range(self.dim - 1)):
-            lo = self.origin[a] + cj[a] * self.h
-            below = ti.select(cj[a] > 0, lo - xi[a], 0.0)
-            above = ti.select(cj[a] < self.cells[a] - 1, xi[a] - (lo + self.h), 0.0)
-            gap = ti.max(ti.max(below, above), 0.0)
-            gap_sq += gap * gap
-        return gap_sq
-
     @ti.kernel
     def find_neighbours(self, positions: ti.template(), neighbours: ti.template()):
-        """Fills each particle's list from the 3^dim cells of h around it; counts past the capacity.
+        """Fills each particle's list from the 3^dim cells around it; counts past the capacity.
 
-        With linear cell keys, the cells of a row along the last axis are one contiguous slot
-        range, and that axis is cut into `bins` bins per h: each row of cells is scanned in
-        one pass, over only the bins that its chord of the search sphere reaches (about half
-        the candidates of whole cells of h in 3D, in 9 rows as before)."""
+        With linear cell keys the three cells along the last axis are one contiguous slot
+        range, so each row of cells is scanned in one pass."""
         capacity = ti.static(neighbours.shape[0] // self.n)
         last = ti.static(self.dim - 1)
         self.max_neighbours[None] = 0
@@ -164,11 +137,18 @@ class NeighbourGrid:
                     if cj[a] < 0 or cj[a] >= self.cells[a]:
                         inside = False
                 if inside:
+                    lo = ti.max(ci[last] - 1, 0)
+                    hi = ti.min(ci[last] + 1, self.cells[last] - 1)
                     if ti.static(self.dense):
-                        count = self.scan_row(positions, neighbours, i, xi, cj, count)
+                        cj[last] = lo
+                        start = self.table_start[self.key_of(cj)]
+                        cj[last] = hi
+                        end = self.table_start[self.key_of(cj) + 1]
+                        for j in range(start, end):
+                            near = j != i and (xi - positions[j]).norm_sqr() < self.h * self.h
+                            count = self.append(neighbours, i, j, near, count)
                     else:
-                        for c_last in range(ti.max(ci[last] - 1, 0),
-                                            ti.min(ci[last] + 1, self.cells[last] - 1) + 1):
+                        for c_last in range(lo, hi + 1):
                             cj[last] = c_last
                             key = self.key_of(cj)
                             for j in range(self.table_start[key], self.table_start[key + 1]):
@@ -178,23 +158,6 @@ class NeighbourGrid:
                                 count = self.append(neighbours, i, j, near, count)
             self.neighbour_count[i] = ti.min(count, capacity - 1)
             ti.atomic_max(self.max_neighbours[None], count)
-
-    @ti.func
-    def scan_row(self, positions: ti.template(), neighbours: ti.template(), i, xi, cj, count):
-        """The candidates of row cj (linear keys) within the chord of xi's search sphere."""
-        last = ti.static(self.dim - 1)
-        h_sq = self.h * self.h
-        gap_sq = self.row_gap_sq(xi, cj)
-        # A hair wider than the exact chord (f32 rounding): the distance test decides.
-        if gap_sq < h_sq * (1.0 + 1e-5):
-            half = ti.sqrt(ti.max(h_sq - gap_sq, 0.0)) + 1e-4 * self.h
-            cj[last] = self.index_along(last, xi[last] - half)
-            start = self.table_start[self.key_of(cj)]
-            cj[last] = self.index_along(last, xi[last] + half)
-            for j in range(start, self.table_start[self.key_of(cj) + 1]):
-                near = j != i and (xi - positions[j]).norm_sqr() < h_sq
-                count = self.append(neighbours, i, j, near, count)
-        return count
 
     def build(self, positions, gather) -> None:
         """Sort particles by cell (gather(order) reorders the caller's state), then list neighbours."""

@@ -130,11 +130,6 @@ def wall_tables(dim: int, spacing: float, h: float,
     return density, gradient
 
 
-# Bins per h along the neighbour grid's last axis, by dimension (grid.py, find_neighbours):
-# the lists of the state of frames 3, 25 and 40 of `dam_break_3d` took 9-10 % less time to
-# build with 2 (the count and sort 0.2 ms more), 10-14 % with 4 (0.5-0.7 ms more, and four
-# times the table); in 2D (`dam_break_2d`) 2 took 7 % off a 1.2 ms build: not worth new bytes.
-LAST_AXIS_BINS = {2: 1, 3: 2}
 DENSE_CELLS_PER_PARTICLE = 4  # use the linear cell index when cells <= this x particles
 
 
@@ -143,18 +138,6 @@ def cell_table_size(n: int, cells: int) -> tuple[bool, int]:
     if cells <= DENSE_CELLS_PER_PARTICLE * max(n, 64):
         return True, cells
     return False, 1 << max(int(2 * n - 1).bit_length(), 4)
-
-
-def grid_cells(n: int, h: float, extent, last_axis_bins: int) -> tuple[list[int], bool, int]:
-    """(cells per axis, dense, table slots) of the neighbour grid: where cells of h take the
-    linear cell index, the last axis is cut into `last_axis_bins` bins per h (grid.py,
-    find_neighbours: the table grows by that factor); with a hashed table, cells of h."""
-    cells = [max(int(math.ceil(e / h)), 1) for e in extent]
-    dense, slots = cell_table_size(n, math.prod(cells))
-    if dense and last_axis_bins > 1:
-        cells[-1] = max(int(math.ceil(extent[-1] * last_axis_bins / h)), 1)
-        slots = math.prod(cells)
-    return cells, dense, slots
 
 
 def neighbour_capacity(rest_neighbours: int) -> int:
@@ -167,7 +150,8 @@ def estimate_memory(dim: int, n: int, spacing: float, kernel_ratio: float,
     """Bytes the solver and the frame writer will hold, from counts alone (no allocation)."""
     h = kernel_ratio * spacing
     rest = len(lattice_offsets(dim, spacing, h)) - 1
-    _, _, slots = grid_cells(n, h, domain_size, LAST_AXIS_BINS[dim])
+    cells = math.prod(max(int(math.ceil(s / h)), 1) for s in domain_size)
+    _, slots = cell_table_size(n, cells)
     list_slots = -(-neighbour_capacity(rest) // 8) * 8  # whole vectors (grid.LANES)
     per_particle = 4 * (8 * dim + 8 + list_slots + (3 if vorticity else 0))
     host = 8 * n * (3 * dim + 4)  # NumPy copies of a frame (float64 worst case) and its PLY
