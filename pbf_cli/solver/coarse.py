@@ -40,8 +40,8 @@ AIR_BELOW = 0.02
 FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
 MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without it
 # The sweeps run in one thread when the fluid fills fewer cells than this (estimated from the
-# particles at rest spacing): a serial sweep costs ~20 ns a cell here, a parallel one a
-# dispatch and a barrier (35-80 us) plus half that.
+# particles at rest spacing): a serial sweep costs ~20 ns a cell here, a parallel one half of
+# that on two cores plus a dispatch and a barrier (16-80 us: benchmarks/dispatch_cost.py).
 SERIAL_BELOW_CELLS = 4000
 # A cell's compression counts up to this: the grid is for the bulk near rest, and a pile-up far
 # from it (every particle in one cell: tests/test_hard_cases.py) is left to the Jacobi loop,
