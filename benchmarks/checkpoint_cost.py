@@ -137,8 +137,9 @@ def main() -> None:
     t_serial = median_time(serial_sort, reps)
     t_parallel = median_time(parallel_scatter, reps)
     t_step = median_time(substep, 3)
-    print(f"deterministic cell sort (counts, serial prefix sum + stable scatter): {t_serial * 1e3:.2f} ms; "
-          f"counts and a parallel atomic scatter (not deterministic, no prefix sum): "
+    print(f"deterministic cell sort (counts, serial prefix sum + stable scatter): "
+          f"{t_serial * 1e3:.2f} ms; counts and a parallel atomic scatter "
+          f"(not deterministic, no prefix sum): "
           f"{t_parallel * 1e3:.2f} ms; one substep ({scene.solver.iterations} iterations): "
           f"{t_step * 1e3:.1f} ms -> determinism costs "
           f"{(t_serial - t_parallel) / t_step * 100:.1f} % of a substep")

@@ -59,8 +59,9 @@ def dispatch(threads: int | None, calls: int) -> None:
 
     for fn in (one_loop, six_loops):
         fn()
-    print(f"threads {threads or 'all'}: a one-loop kernel {median_ms(one_loop, calls, ti.sync) * 1e3:.0f} us, "
-          f"six loops {median_ms(six_loops, calls, ti.sync) * 1e3:.0f} us")
+    one = median_ms(one_loop, calls, ti.sync) * 1e3
+    six = median_ms(six_loops, calls, ti.sync) * 1e3
+    print(f"threads {threads or 'all'}: a one-loop kernel {one:.0f} us, six loops {six:.0f} us")
 
 
 def paired(frame: int, calls: int) -> None:
@@ -93,12 +94,11 @@ def paired(frame: int, calls: int) -> None:
           f"{statistics.median(times[False]):.3f} ms")
 
     n, dim = s.n, s.dim
-    fields = {k: ti.Vector.field(dim, ti.f32, n) for k in ("x", "p", "v", "s1", "s2", "s3")}
+    x, p, v, s1, s2, s3 = (ti.Vector.field(dim, ti.f32, n) for _ in range(6))
     ids, scratch_ids, order = ti.field(ti.i32, n), ti.field(ti.i32, n), ti.field(ti.i32, n)
     order.from_numpy(s.grid.order.to_numpy())  # the last substep's permutation
-    for k in ("x", "p", "v"):
-        fields[k].from_numpy(s.positions.to_numpy())
-    x, p, v, s1, s2, s3 = (fields[k] for k in ("x", "p", "v", "s1", "s2", "s3"))
+    for f in (x, p, v):
+        f.from_numpy(s.positions.to_numpy())
 
     @ti.func
     def gather(f: ti.template(), scratch: ti.template()):

@@ -23,7 +23,8 @@ SOLVER_KERNELS = ("predict_positions", "reorder_by_cell", "compute_lambdas",
                   "commit_positions", "measure_max_speed_sq", "compute_densities",
                   "select_local_pass", "apply_local_deltas", "compute_local_lambdas")
 GRID_KERNELS = ("count_cell_keys", "sort_into_cells", "find_neighbours")
-COARSE_KERNELS = ("splat", "classify", "sweep_all", "sweep_some", "extend_into_solids", "displace")  # solver/coarse.py, when on
+COARSE_KERNELS = ("splat", "classify", "sweep_all", "sweep_some", "extend_into_solids",
+                  "displace")  # solver/coarse.py, when on
 
 
 def main() -> None:
