@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from pbf_cli import validation as v  # noqa: E402
 from pbf_cli.backend import init_taichi  # noqa: E402
-from pbf_cli.guard import Bounds  # noqa: E402
+from pbf_cli.guard import MAX_CFL, Bounds  # noqa: E402
 from pbf_cli.scene import load_scene, parse_scene  # noqa: E402
 
 BOILING = """[scene]
@@ -92,6 +92,7 @@ def measure(scene) -> dict:
     t0 = time.perf_counter()
     sim.run(sim.scene.scene.frames, write)
     return {"particles": sim.n, "frames": sim.scene.scene.frames,
+            "cfl_setting": sim.scene.solver.cfl,  # "auto" resolved
             "wall": time.perf_counter() - t0, **worst}
 
 
@@ -101,22 +102,23 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma-separated case names (substrings)")
     args = ap.parse_args()
     init_taichi("cpu")
-    bounds = Bounds().as_dict()
-    print("| case | particles | frames | mode | mean compression | max compression | CFL | "
+    print("| case | particles | frames | mode | mean compression | max compression | CFL (bound) | "
           "energy gain | smallest margin |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, scene in cases(args.frames):
         if args.only and not any(w in name for w in args.only.split(",")):
             continue
         r = measure(scene)
+        bounds = Bounds.for_cfl(r["cfl_setting"]).as_dict()
         margin = min(bounds[k] / r[k] if r[k] > 0 else float("inf") for k in bounds)
         mode = "error target" if scene.solver.error_target else "fixed"
         print(f"| {name} | {r['particles']} | {r['frames']} | {mode} | "
               f"{100 * r['mean_compression']:.3f} % | {100 * r['max_compression']:.2f} % | "
-              f"{r['cfl']:.2f} | {r['energy_gain']:+.3f} | {margin:.1f}x |", flush=True)
+              f"{r['cfl']:.2f} ({bounds['cfl']:g}) | {r['energy_gain']:+.3f} | {margin:.1f}x |",
+              flush=True)
     print(f"bounds: mean compression {100 * bounds['mean_compression']:g} %, max compression "
-          f"{100 * bounds['max_compression']:g} %, CFL {bounds['cfl']:g}, energy gain "
-          f"{bounds['energy_gain']:g}")
+          f"{100 * bounds['max_compression']:g} %, CFL {MAX_CFL:g} x the CFL stepping's number "
+          f"where it is above 1, energy gain {bounds['energy_gain']:g}")
 
 
 if __name__ == "__main__":

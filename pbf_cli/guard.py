@@ -32,6 +32,14 @@ class Bounds:
     # can put in.
     energy_gain: float = MAX_ENERGY_GAIN
 
+    @classmethod
+    def for_cfl(cls, cfl: float | None) -> "Bounds":
+        """The bounds of a run stepped at CFL number `cfl` (None: fixed substeps): the CFL bound
+        is MAX_CFL times the step's own CFL where that is above 1, so that it stops what grew
+        2.5x past the step it was sized for, whatever the step (healthy frames measure up to
+        1.17x their CFL: speed grows within a substep)."""
+        return cls(cfl=MAX_CFL * max(1.0, cfl or 0.0))
+
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 

@@ -350,7 +350,7 @@ class Job:
             obstacles = self._write_obstacles()
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
-                           "particles": sim.n, "mode": scene.solver.mode(),
+                           "particles": sim.n, "mode": sim.scene.solver.mode(),
                            "resumed_from": plan.start.frame if plan.start else None})
             manifest = self._manifest(sim, digest)
             if obstacles:
@@ -472,7 +472,7 @@ class Job:
             "last_frame": max([plan.last, *frames]),
             "complete": False,
             "checkpoint_every": scene.output.checkpoint_every,
-            "solver_mode": scene.solver.mode(),
+            "solver_mode": sim.scene.solver.mode(),
             "jobs": jobs,
         }, kept)
 

@@ -5,6 +5,7 @@ No physics here and no argv: the CLI calls `Simulation`, progress goes out throu
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from .layout import Layout, plan_layout, seed_positions
 from .pusher import max_speed as pusher_speed
 from .pusher import wall_position
 from .scene import Scene, keyframe_speed
-from .solver.model import Model, build_model
+from .solver.model import Model, build_model, resolve_cfl
 
 # The error-target mode's substep controller (README, "Modes"). The iterations a target needs
 # fall steeply with dt, and a substep's fixed cost (neighbour search, prediction) is worth a few
@@ -103,8 +104,11 @@ class Simulation:
     def __init__(self, scene: Scene, layout: Layout | None = None):
         from .solver.pbf import PBFSolver
 
-        self.scene = scene
         self.layout = layout or plan_layout(scene)
+        # solver.cfl = "auto" as the number this run uses (solver/model.py)
+        scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, cfl=resolve_cfl(
+            scene.solver.cfl, scene.solver.coarse_correction, self.layout.particles)))
+        self.scene = scene
         s = scene.solver
         self.model: Model = build_model(scene.dim, self.layout.spacing, s.kernel_ratio, s.relaxation,
                                         s.kernel)
@@ -127,7 +131,7 @@ class Simulation:
         self.frame = 0
         self.time = 0.0
         self.substep_floor = s.substeps  # error-target mode: fewest substeps the next frame takes
-        self.bounds = Bounds() if s.guard else None
+        self.bounds = Bounds.for_cfl(s.cfl) if s.guard else None
         self.boundary_speed = moving_speed(scene)
         self.energy = Energy(self.model.rest_volume * scene.fluid.rest_density, s.gravity,
                              scene.domain.min, scene.domain.max, self.n, self.boundary_speed)

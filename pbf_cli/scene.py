@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .solver.model import AUTO_CFL
+
 WALLS = ("x-", "x+", "y-", "y+", "z-", "z+")
 MAX_FRAMES = 10_000_000  # the largest scene.frames (and frame number anywhere)
 OUTPUT_ATTRIBUTES = ("velocity", "density", "id")
@@ -172,7 +174,8 @@ class WallFriction:
 # The default contract: a scene that sets none of solver.iterations, max_density_error and cfl is
 # simulated to this mean compression, with substeps chosen by this CFL number (README, "Modes").
 DEFAULT_DENSITY_ERROR = 0.001
-DEFAULT_CFL = 1.0
+# "auto": 2 where the coarse correction's second level runs, else 1 (solver/model.py resolve_cfl)
+DEFAULT_CFL = "auto"
 # How the error target converges, unless the scene says otherwise (issue 12, README "Speed at
 # equal error"): a smaller epsilon with Chebyshev acceleration of the Jacobi loop, and a bound on
 # the most compressed particle so that the faster loop cannot trade the peak for the mean. Fixed
@@ -221,7 +224,8 @@ class Solver:
     # (solver/coarse.py); False = the loop alone (the paper; fixed mode, 2D, obstacles: the
     # parser's default is coarse_by_default()).
     coarse_correction: bool = True
-    cfl: float | None = DEFAULT_CFL  # max speed * dt / spacing; None = fixed substeps
+    # max speed * dt / spacing; "auto" = model.resolve_cfl(); None = fixed substeps
+    cfl: float | str | None = DEFAULT_CFL
     max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
     guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/guard.py)
     tensile: Tensile | None = None
@@ -252,8 +256,8 @@ class Solver:
 
     def mode(self) -> str:
         """One line for `pbf validate`, the run's log and the manifest."""
-        steps = (f"CFL {self.cfl:g}, {self.substeps}..{self.max_substeps} substeps per frame"
-                 if self.cfl is not None else f"{self.substeps} substeps per frame")
+        steps = (f"CFL {_cfl_text(self.cfl)}, {self.substeps}..{self.max_substeps} substeps per "
+                 f"frame" if self.cfl is not None else f"{self.substeps} substeps per frame")
         if self.error_target:
             peak = (f", max {100 * self.max_peak_error:g} %" if self.max_peak_error is not None
                     else "")
@@ -262,7 +266,8 @@ class Solver:
             return (f"error target {100 * self.max_density_error:g} % mean compression{peak} "
                     f"({self.min_iterations}..{self.max_iterations} iterations{cheb}), {steps}")
         return f"fixed, {self.substeps} substeps x {self.iterations} iterations" + (
-            f" (CFL {self.cfl:g} up to {self.max_substeps} substeps)" if self.cfl is not None else "")
+            f" (CFL {_cfl_text(self.cfl)} up to {self.max_substeps} substeps)"
+            if self.cfl is not None else "")
 
 
 @dataclass(frozen=True)
@@ -329,6 +334,8 @@ class Scene:
             del d["solver"]["wall_friction"]  # absent = off: older scenes keep their hashes
         if not d["solver"]["reuse_denominators"]:
             del d["solver"]["reuse_denominators"]  # likewise every pass's own (fixed mode)
+        if d["solver"]["cfl"] == "auto" and not d["solver"]["coarse_correction"]:
+            d["solver"]["cfl"] = AUTO_CFL  # what "auto" is without it: such scenes keep their hashes
         if not d["solver"]["coarse_correction"]:
             del d["solver"]["coarse_correction"]  # and the loop alone
         if d["output"]["surface"] is None:
@@ -364,6 +371,17 @@ class Scene:
 
 
 # --------------------------------------------------------------------------- reading
+
+
+def _cfl_text(cfl) -> str:
+    return cfl if isinstance(cfl, str) else f"{cfl:g}"
+
+
+def _cfl(t: "_Table", default):
+    """solver.cfl: a number in (0, 10], or "auto"."""
+    if t.has("cfl") and isinstance(t.data["cfl"], str):
+        return t.str("cfl", choices=("auto",))
+    return t.float("cfl", default, lo=0.0, lo_open=True, hi=10.0)
 
 
 class _Table:
@@ -663,7 +681,7 @@ def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False) -> So
         reuse_denominators=t.bool("reuse_denominators", target),
         coarse_correction=t.bool("coarse_correction",
                                  target and coarse_by_default(dim, has_obstacles)),
-        cfl=t.float("cfl", None if fixed else DEFAULT_CFL, lo=0.0, lo_open=True, hi=10.0),
+        cfl=_cfl(t, None if fixed else DEFAULT_CFL),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),
     )

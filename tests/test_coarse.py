@@ -312,3 +312,6 @@ def test_two_level_default_is_the_same_bytes_on_one_and_two_threads(tmp_path):
 
     manifest = run_on_one_and_two_threads(tmp_path, 3, spacing=0.0065)
     assert manifest["particles"] >= TWO_LEVEL_FROM
+    # and "auto" steps it at CFL 2 (solver/model.py resolve_cfl), the guard's bound with it
+    assert manifest["scene"]["solver"]["cfl"] == "auto" and "CFL 2," in manifest["solver_mode"]
+    assert {f["guard"]["cfl"] for f in manifest["frames"][1:]} == {5.0}

@@ -13,7 +13,7 @@ import pytest
 
 from batch_helpers import digests, pbf, same_frames, spawn, wait_for
 from pbf_cli.io.ply import read_ply
-from pbf_cli.scene import parse_scene
+from pbf_cli.scene import SceneError, parse_scene
 from pbf_cli.solver.model import build_model, kernel_value
 
 # Three resting tanks, each filling its box's width: 20 layers in 2D and 3D, and 60 in 2D.
@@ -109,7 +109,9 @@ def test_validate_names_the_mode(tmp_path):
     r = pbf("validate", write(tmp_path, tank_toml("2d")))
     assert r.exit_code == 0
     assert "mode:        error target 0.1 % mean compression" in r.stdout
-    assert "max 1.2 % (1..50 iterations, Chebyshev rho 0.9), CFL 1," in r.stdout
+    assert "max 1.2 % (1..50 iterations, Chebyshev rho 0.9), CFL auto," in r.stdout
+    # "auto" is 1 here: a 2D scene (no coarse correction), 800 particles
+    assert "per frame by CFL 1 (auto: 2 from 50,000 particles with the coarse correction" in r.stdout
     r = pbf("validate", write(tmp_path, tank_toml("2d", "substeps = 16\niterations = 4")))
     assert r.exit_code == 0
     assert "mode:        fixed, 16 substeps x 4 iterations" in r.stdout
@@ -120,7 +122,10 @@ def test_explicit_keys_choose_the_mode():
         return parse_scene(tank_toml("2d", keys)).solver
 
     default = solver("")
-    assert default.max_density_error == 0.001 and default.cfl == 1.0
+    assert default.max_density_error == 0.001 and default.cfl == "auto"
+    assert solver('cfl = "auto"').cfl == "auto" and solver("cfl = 1.5").cfl == 1.5
+    with pytest.raises(SceneError, match=r"solver.cfl: expected one of auto, got 'fast'"):
+        solver('cfl = "fast"')
     # The error target's convergence (issue 12): smaller epsilon, Chebyshev, a peak bound.
     assert (default.relaxation, default.chebyshev_rho, default.max_peak_error,
             default.min_iterations) == (0.25, 0.9, 0.012, 1)
@@ -281,3 +286,25 @@ def test_the_substep_floor_travels_with_the_checkpoint(taichi_cpu, tmp_path):
     again = Simulation(scene)
     again.restore(load_checkpoint(path).state)
     assert again.substep_floor == 48 and again.frame == 1
+
+
+def test_auto_cfl_is_two_only_where_the_second_coarse_level_runs():
+    """solver.cfl = "auto" (the default): the larger step where the coarse correction's second
+    level runs, whose loop meets the target there for less than the substeps it saves; 1
+    elsewhere, so those scenes keep their frames and identity hashes."""
+    from pbf_cli.guard import MAX_CFL, Bounds
+    from pbf_cli.solver.model import TWO_LEVEL_FROM, resolve_cfl
+
+    assert resolve_cfl("auto", True, TWO_LEVEL_FROM) == 2.0
+    assert resolve_cfl("auto", True, TWO_LEVEL_FROM - 1) == 1.0
+    assert resolve_cfl("auto", False, 10 * TWO_LEVEL_FROM) == 1.0
+    assert resolve_cfl(0.4, True, 10 * TWO_LEVEL_FROM) == 0.4
+    assert resolve_cfl(None, True, 10 * TWO_LEVEL_FROM) is None
+    # The guard's CFL bound follows the step: what grew 2.5x past the step it was sized for.
+    assert Bounds.for_cfl(None).cfl == Bounds.for_cfl(0.4).cfl == Bounds.for_cfl(1.0).cfl == MAX_CFL
+    assert Bounds.for_cfl(2.0).cfl == 2.0 * MAX_CFL
+    # Without the coarse correction "auto" is 1 and is recorded so: a 2D default scene's
+    # manifest and hash are what they were when the default was the number 1.
+    two_d = parse_scene(tank_toml("2d", ""))
+    assert two_d.solver.cfl == "auto" and two_d.to_dict()["solver"]["cfl"] == 1.0
+    assert parse_scene(tank_toml("3d", "")).to_dict()["solver"]["cfl"] == "auto"

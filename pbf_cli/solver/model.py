@@ -17,6 +17,31 @@ import numpy as np
 WALL_TABLE_SIZE = 1024
 
 
+# The coarse solve of the first pass and the local peak passes run from this many particles:
+# they cost a dozen launches and syncs and a second coarse solve (its grid spans the domain)
+# per substep, and save full passes, whose cost grows with the particles. `dam_break_3d` with
+# 8,000 / 15,000 / 30,000 / 45,000 / 59,319 / 100,000 particles took 1.9-2.0 / 1.42-1.48 /
+# 1.15 / 0.98-0.99 / 0.93-0.95 / 0.86-0.87x the time with them (README, "Speed at equal
+# error"). Below it, the coarse step before the loop only.
+TWO_LEVEL_FROM = 50_000
+# solver.cfl = "auto" (the error target's default): the larger CFL number where the coarse
+# correction's second level runs, whose loop meets the target at the larger dt for less than the
+# substeps it saves (the headline second of dam_break_3d: 0.79-0.82 of CFL 1's time, the same
+# compression); below TWO_LEVEL_FROM particles CFL 2 cost more (a 3D Martin & Moyce break of
+# 8,000 particles: 14.6 against 12.0 s), in 2D and with obstacles it was not measured.
+AUTO_CFL_LARGE = 2.0
+AUTO_CFL = 1.0
+
+
+def resolve_cfl(cfl, coarse_correction: bool, n: int) -> float | None:
+    """solver.cfl as the number the run uses: "auto" -> AUTO_CFL_LARGE where the coarse
+    correction's second level runs (coarse_correction and at least TWO_LEVEL_FROM particles),
+    else AUTO_CFL; a number or None (fixed substeps) as it is."""
+    if cfl != "auto":
+        return cfl
+    return AUTO_CFL_LARGE if coarse_correction and n >= TWO_LEVEL_FROM else AUTO_CFL
+
+
 def poly6_norm(dim: int, h: float) -> float:
     """Poly6 W(r) = K (h^2 - r^2)^3, normalised for its own dimension."""
     return 315.0 / (64.0 * math.pi * h**9) if dim == 3 else 4.0 / (math.pi * h**8)

@@ -42,7 +42,7 @@ from .boundary import Boundary
 from .coarse import MEASURED_STRENGTH, STRENGTH, CoarseCorrection, coarse_fits
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
-from .model import (Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
+from .model import (TWO_LEVEL_FROM, Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
                     poly6_norm, spiky_grad_norm)
 
 
@@ -64,13 +64,6 @@ REFRESH_ABOVE = 0.05
 # local pass cost twice as much, for no fewer full passes).
 LOCAL_RINGS = 1
 LOCAL_MIN_GAIN = 0.02
-# The coarse solve of the first pass and the local peak passes run from this many particles:
-# they cost a dozen launches and syncs and a second coarse solve (its grid spans the domain)
-# per substep, and save full passes, whose cost grows with the particles. `dam_break_3d` with
-# 8,000 / 15,000 / 30,000 / 45,000 / 59,319 / 100,000 particles took 1.9-2.0 / 1.42-1.48 /
-# 1.15 / 0.98-0.99 / 0.93-0.95 / 0.86-0.87x the time with them (README, "Speed at equal
-# error"). Below it, the coarse step before the loop only.
-TWO_LEVEL_FROM = 50_000
 
 
 @dataclass(frozen=True)
