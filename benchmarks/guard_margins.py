@@ -64,8 +64,15 @@ def cases(frames: int):
             yield f"{path.stem} (fixed {substeps} x {iterations})", dataclasses.replace(
                 sc, solver=sc.solver.as_fixed(substeps, iterations))
         if not sc.solver.error_target:  # a fixed bundled scene in the default mode too
-            yield f"{path.stem} (default mode)", dataclasses.replace(
-                sc, solver=sc.solver.as_error_target(sc.dim, bool(sc.obstacles)))
+            default = sc.solver.as_error_target(sc.dim, bool(sc.obstacles))
+            yield f"{path.stem} (default mode)", dataclasses.replace(sc, solver=default)
+            if default.substeps != 4:  # and as a scene with no [solver] keys: 4 at least
+                yield f"{path.stem} (no [solver] keys)", dataclasses.replace(
+                    sc, solver=dataclasses.replace(default, substeps=4))
+        if path.stem == "paper_3d":  # the moving wall where "auto" steps at CFL 2 (4 at least)
+            big = dataclasses.replace(sc, fluid=dataclasses.replace(sc.fluid, particles=60_000),
+                                      solver=dataclasses.replace(sc.solver, substeps=4))
+            yield f"{path.stem}, 60,000 particles, 4 substeps at least", big
     yield "dambreak 2D a/20", v.dambreak_scene(v.DamBreakSetup(dim=2, resolution=20))
     for dim in (2, 3):
         setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
