@@ -250,7 +250,6 @@ def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to
     sim = Simulation(parse_scene(to_toml(spec)))
     s, d = sim.solver, sim.layout.spacing
     assert s.two_level and LOCAL_RINGS == 1
-    assert s.coarse.sweeps == C.SWEEPS_TWO_LEVEL  # the larger CFL step's closer solve
     x = s.positions.to_numpy()
     x[:, 1] *= 0.999  # the bulk a little compressed, and three pairs squeezed
     deep = np.argsort(x[:, 1])[: len(x) // 2]

@@ -7,9 +7,8 @@ many passes to remove. Here it is removed first on a grid of cells of CELL_RADII
 1. the committed state's compression, per cell: C_c = the mean over the cell's particles of
    rho/rho0 - 1, within [0, CELL_COMPRESSION_CAP], from the densities the substep before
    measured (no extra pair pass);
-2. SWEEPS Jacobi sweeps (SWEEPS_TWO_LEVEL from pbf.TWO_LEVEL_FROM particles) of
-   lap(phi) = -C (phi = 0 in air: cells with few, under-dense particles; a cell whose centre
-   is beyond a wall or the pusher is no neighbour: no flux);
+2. SWEEPS Jacobi sweeps of lap(phi) = -C (phi = 0 in air: cells with few, under-dense
+   particles; a cell whose centre is beyond a wall or the pusher is no neighbour: no flux);
 3. every predicted position moved by STRENGTH x -grad phi of phi's multilinear interpolant
    (phi carried into solid cells from their open neighbours: no flux), and put back where the
    boundary admits it.
@@ -30,13 +29,8 @@ import math
 import taichi as ti
 
 CELL_RADII = 2  # coarse cell edge, in kernel radii h
-SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per solve
-# From pbf.TWO_LEVEL_FROM particles, where "auto" steps at CFL 2: 30 sweeps left 4.02 full
-# corrections a substep in the headline's first half second (+1.37 local passes), 60 left 3.50
-# (+1.64) and 120 3.38 (+1.97); paired (benchmarks/sim_second.py, five repeats), 60 took 0.950
-# of 30's wall time (median; 120: 0.973): a serial sweep of its ~800 cells costs ~16 us.
-SWEEPS_TWO_LEVEL = 60
-SWEEPS_PER_LAUNCH = 6  # even, and a divisor of both sweep counts
+SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
+SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS
 # A cell is air (phi = 0: the free surface) when it holds fewer particles than this fraction of
 # its rest count and they are under-dense on average by more than AIR_BELOW: a cell that a wall
 # or the pusher cuts holds fewer particles, but at rest density, and as air it would draw the
@@ -82,11 +76,8 @@ def coarse_fits(n: int, domain_extent, h: float) -> bool:
 
 @ti.data_oriented
 class CoarseCorrection:
-    def __init__(self, dim: int, n: int, h: float, spacing: float, origin, extent, boundary,
-                 sweeps: int = SWEEPS):
-        assert sweeps % SWEEPS_PER_LAUNCH == 0
+    def __init__(self, dim: int, n: int, h: float, spacing: float, origin, extent, boundary):
         self.dim = dim
-        self.sweeps = sweeps  # per solve: a compile-time constant of the sweep kernels
         self.cell = float(CELL_RADII * h)
         self.origin = [float(o) for o in origin]
         self.shape = coarse_shape(extent, h)
@@ -182,13 +173,13 @@ class CoarseCorrection:
 
     @ti.kernel
     def sweep_all(self):
-        """All self.sweeps Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi ...), then phi
-        into the solid cells, in one thread and one launch: the fluid cells are few (about 800 in
+        """All SWEEPS Jacobi sweeps of lap(phi) = -C (phi -> phi_next -> phi ...), then phi into
+        the solid cells, in one thread and one launch: the fluid cells are few (about 800 in
         `dam_break_3d`, 16 us a sweep), and a parallel loop per sweep cost a dispatch and a
         barrier each (35-80 us here). A sweep reads only the sweep before, so the result is
         the parallel sweeps' bit for bit."""
         ti.loop_config(serialize=True)
-        for _ in range(self.sweeps // 2):
+        for _ in range(SWEEPS // 2):
             self.sweep(self.phi, self.phi_next)
             self.sweep(self.phi_next, self.phi)
         ti.loop_config(serialize=True)
@@ -198,7 +189,7 @@ class CoarseCorrection:
     @ti.kernel
     def sweep_some(self):
         """SWEEPS_PER_LAUNCH parallel Jacobi sweeps, for grids with many fluid cells. A kernel
-        of all the sweeps, unrolled, took seconds to compile in every scene."""
+        of all SWEEPS, unrolled, took seconds to compile in every scene."""
         for _ in ti.static(range(SWEEPS_PER_LAUNCH // 2)):
             self.sweep(self.phi, self.phi_next)
             self.sweep(self.phi_next, self.phi)
@@ -225,7 +216,7 @@ class CoarseCorrection:
         if self.serial:
             self.sweep_all()
             return True
-        for _ in range(self.sweeps // SWEEPS_PER_LAUNCH):
+        for _ in range(SWEEPS // SWEEPS_PER_LAUNCH):
             self.sweep_some()
         self.extend_into_solids()
         return True

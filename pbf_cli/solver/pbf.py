@@ -39,8 +39,7 @@ import numpy as np
 import taichi as ti
 
 from .boundary import Boundary
-from .coarse import (MEASURED_STRENGTH, STRENGTH, SWEEPS, SWEEPS_TWO_LEVEL, CoarseCorrection,
-                     coarse_fits)
+from .coarse import MEASURED_STRENGTH, STRENGTH, CoarseCorrection, coarse_fits
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
 from .model import (TWO_LEVEL_FROM, Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
@@ -143,9 +142,8 @@ class PBFSolver:
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
-            self.coarse = CoarseCorrection(
-                dim, n, model.h, model.spacing, domain_min, extent, self.boundary,
-                sweeps=SWEEPS_TWO_LEVEL if n >= TWO_LEVEL_FROM else SWEEPS)
+            self.coarse = CoarseCorrection(dim, n, model.h, model.spacing, domain_min, extent,
+                                           self.boundary)
         self.two_level = self.coarse is not None and n >= TWO_LEVEL_FROM
         if self.two_level:
             self.marks = ti.field(ti.i32, n)  # a particle's ring around the peak (0: none)
