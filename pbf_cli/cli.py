@@ -312,8 +312,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
                    "dam_break_3d: its block falls 5 cm before it lands).")
 @click.option("--scenes/--no-scenes", "do_scenes", default=True, help="Time the scenes.")
 @click.option("--headline", default="dam_break_3d", show_default=True,
-              help="Scene of the headline row (wall s per simulated s at the 0.1 % error "
-                   "target, CFL 0.4); 'none' skips it.")
+              help="Scene of the headline row (wall s per simulated s in the default mode: "
+                   "0.1 % error target, CFL stepping); 'none' skips it.")
 @click.option("--headline-seconds", type=click.FloatRange(min=0.04), default=1.0,
               show_default=True, help="Simulated seconds of the headline row.")
 @click.option("--sweep/--no-sweep", "do_sweep", default=True, help="Run the speed/error sweep.")
