@@ -19,7 +19,7 @@ from .layout import Layout, plan_layout, seed_positions
 from .pusher import max_speed as pusher_speed
 from .pusher import wall_position
 from .scene import Scene, keyframe_speed
-from .solver.model import Model, build_model, resolve_cfl
+from .solver.model import Model, build_model, resolve_cfl, second_level_runs
 
 # The error-target mode's substep controller (README, "Modes"). The iterations a target needs
 # fall steeply with dt, and a substep's fixed cost (neighbour search, prediction) is worth a few
@@ -105,13 +105,15 @@ class Simulation:
         from .solver.pbf import PBFSolver
 
         self.layout = layout or plan_layout(scene)
-        # solver.cfl = "auto" as the number this run uses (solver/model.py)
-        scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, cfl=resolve_cfl(
-            scene.solver.cfl, scene.solver.coarse_correction, self.layout.particles)))
-        self.scene = scene
         s = scene.solver
         self.model: Model = build_model(scene.dim, self.layout.spacing, s.kernel_ratio, s.relaxation,
                                         s.kernel)
+        # solver.cfl = "auto" as the number this run uses (solver/model.py)
+        cfl = resolve_cfl(s.cfl, second_level_runs(s.coarse_correction, self.layout.particles,
+                                                    scene.domain.size, self.model.h))
+        scene = dataclasses.replace(scene, solver=dataclasses.replace(s, cfl=cfl))
+        self.scene = scene
+        s = scene.solver
         positions, velocities = seed_positions(scene, self.layout)
         self.n = len(positions)
         # The solver works in coordinates local to the domain (float32 far from the origin would

@@ -11,7 +11,7 @@ import math
 from .layout import Layout
 from .scene import Scene
 from .solver.model import (AUTO_CFL, AUTO_CFL_LARGE, TWO_LEVEL_FROM, build_model,
-                           estimated_compression, resolve_cfl)
+                           estimated_compression, resolve_cfl, second_level_runs)
 
 COMPRESSION_WARNING = 0.03
 # A fixed-mode scene predicted to compress this much is refused: the boiling tank of issue 8
@@ -32,7 +32,8 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
     iterations = (f"{s.iterations} per substep" if s.max_density_error is None else
                   f"{s.min_iterations}..{s.max_iterations} to mean compression "
                   f"<= {s.max_density_error:g}")
-    cfl = resolve_cfl(s.cfl, s.coarse_correction, layout.particles)
+    cfl = resolve_cfl(s.cfl, second_level_runs(s.coarse_correction, layout.particles,
+                                                scene.domain.size, model.h))
     substeps = (f"{s.substeps} per frame (dt = {dt * 1e3:.4g} ms)" if cfl is None else
                 f"{s.substeps}..{s.max_substeps} per frame by CFL {cfl:g}"
                 + (f" (auto: {AUTO_CFL_LARGE:g} from {TWO_LEVEL_FROM:,} particles with the "

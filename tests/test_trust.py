@@ -293,13 +293,17 @@ def test_auto_cfl_is_two_only_where_the_second_coarse_level_runs():
     level runs, whose loop meets the target there for less than the substeps it saves; 1
     elsewhere, so those scenes keep their frames and identity hashes."""
     from pbf_cli.guard import MAX_CFL, Bounds
-    from pbf_cli.solver.model import TWO_LEVEL_FROM, resolve_cfl
+    from pbf_cli.solver.model import TWO_LEVEL_FROM, resolve_cfl, second_level_runs
 
-    assert resolve_cfl("auto", True, TWO_LEVEL_FROM) == 2.0
-    assert resolve_cfl("auto", True, TWO_LEVEL_FROM - 1) == 1.0
-    assert resolve_cfl("auto", False, 10 * TWO_LEVEL_FROM) == 1.0
-    assert resolve_cfl(0.4, True, 10 * TWO_LEVEL_FROM) == 0.4
-    assert resolve_cfl(None, True, 10 * TWO_LEVEL_FROM) is None
+    n, h, tank = TWO_LEVEL_FROM, 0.05, (4.0, 3.0, 1.5)  # dam_break_3d's domain and support
+    assert second_level_runs(True, n, tank, h) and resolve_cfl("auto", True) == 2.0
+    assert not second_level_runs(True, n - 1, tank, h)
+    assert not second_level_runs(False, 10 * n, tank, h)
+    # a domain whose coarse grid would not fit runs without the correction: no second level,
+    # so "auto" is 1 there too (4 cells per particle at most)
+    assert not second_level_runs(True, n, (400.0, 3.0, 1.5), h)
+    assert resolve_cfl("auto", False) == 1.0
+    assert resolve_cfl(0.4, True) == 0.4 and resolve_cfl(None, True) is None
     # The guard's CFL bound follows the step: what grew 2.5x past the step it was sized for.
     assert Bounds.for_cfl(None).cfl == Bounds.for_cfl(0.4).cfl == Bounds.for_cfl(1.0).cfl == MAX_CFL
     assert Bounds.for_cfl(2.0).cfl == 2.0 * MAX_CFL

@@ -28,7 +28,10 @@ import math
 
 import taichi as ti
 
-CELL_RADII = 2  # coarse cell edge, in kernel radii h
+# The grid's size rules live with the model, where the runner and `pbf validate` (no Taichi)
+# read them too: which scenes run the coarse correction decides solver.cfl = "auto".
+from .model import CELL_RADII, MAX_CELLS_PER_PARTICLE, coarse_fits, coarse_shape  # noqa: F401
+
 SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
 SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS
 # A cell is air (phi = 0: the free surface) when it holds fewer particles than this fraction of
@@ -38,7 +41,6 @@ SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS
 FLUID_FILL = 0.75
 AIR_BELOW = 0.02
 FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
-MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without it
 # The sweeps run in one thread when the fluid fills fewer cells than this (estimated from the
 # particles at rest spacing): a serial sweep costs ~20 ns a cell here, a parallel one half of
 # that on two cores plus a dispatch and a barrier (16-80 us: benchmarks/dispatch_cost.py).
@@ -62,16 +64,6 @@ STRENGTH = 0.5
 # subtracted) it left the tank livelier too (0.13-0.25 m/s), and added to that correction's
 # Jacobi step instead of replacing it, it lifted the tank by 1-3 %.
 MEASURED_STRENGTH = 1.0
-
-
-def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
-    cell = CELL_RADII * h
-    return tuple(max(int(math.ceil(e / cell)), 1) for e in domain_extent)
-
-
-def coarse_fits(n: int, domain_extent, h: float) -> bool:
-    """Whether the coarse grid is small next to the particles (its memory and sweeps)."""
-    return math.prod(coarse_shape(domain_extent, h)) <= MAX_CELLS_PER_PARTICLE * max(n, 1)
 
 
 @ti.data_oriented

@@ -33,13 +33,33 @@ AUTO_CFL_LARGE = 2.0
 AUTO_CFL = 1.0
 
 
-def resolve_cfl(cfl, coarse_correction: bool, n: int) -> float | None:
+CELL_RADII = 2  # the coarse correction's cell edge, in kernel radii h (solver/coarse.py)
+MAX_CELLS_PER_PARTICLE = 4  # a domain whose coarse grid is larger runs without it
+
+
+def coarse_shape(domain_extent, h: float) -> tuple[int, ...]:
+    cell = CELL_RADII * h
+    return tuple(max(int(math.ceil(e / cell)), 1) for e in domain_extent)
+
+
+def coarse_fits(n: int, domain_extent, h: float) -> bool:
+    """Whether the coarse grid is small next to the particles (its memory and sweeps)."""
+    return math.prod(coarse_shape(domain_extent, h)) <= MAX_CELLS_PER_PARTICLE * max(n, 1)
+
+
+def second_level_runs(coarse_correction: bool, n: int, domain_extent, h: float) -> bool:
+    """Whether the coarse correction runs with its second level (solver/pbf.py): switched on,
+    a grid that fits, and at least TWO_LEVEL_FROM particles."""
+    return coarse_correction and n >= TWO_LEVEL_FROM and coarse_fits(n, domain_extent, h)
+
+
+def resolve_cfl(cfl, second_level: bool) -> float | None:
     """solver.cfl as the number the run uses: "auto" -> AUTO_CFL_LARGE where the coarse
-    correction's second level runs (coarse_correction and at least TWO_LEVEL_FROM particles),
-    else AUTO_CFL; a number or None (fixed substeps) as it is."""
+    correction's second level runs (second_level_runs), else AUTO_CFL; a number or None (fixed
+    substeps) as it is."""
     if cfl != "auto":
         return cfl
-    return AUTO_CFL_LARGE if coarse_correction and n >= TWO_LEVEL_FROM else AUTO_CFL
+    return AUTO_CFL_LARGE if second_level else AUTO_CFL
 
 
 def poly6_norm(dim: int, h: float) -> float:

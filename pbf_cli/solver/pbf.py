@@ -42,8 +42,8 @@ from .boundary import Boundary
 from .coarse import MEASURED_STRENGTH, STRENGTH, CoarseCorrection, coarse_fits
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
-from .model import (TWO_LEVEL_FROM, Model, cubic_norm, kernel_grad_mag, kernel_value, neighbour_capacity,
-                    poly6_norm, spiky_grad_norm)
+from .model import (TWO_LEVEL_FROM, Model, cubic_norm, kernel_grad_mag, kernel_value,
+                    neighbour_capacity, poly6_norm, spiky_grad_norm)
 
 
 # Compression (mean, and of the most compressed particle) above which the Jacobi loop is not
