@@ -77,7 +77,7 @@ def cases(frames: int):
     for dim in (2, 3):
         setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
         yield f"tank {dim}D", parse_scene(v.tank_toml(setup), f"tank {dim}D")
-    # past the coarse correction's TWO_LEVEL_FROM (solver/pbf.py): 54,000 particles
+    # past the coarse correction's TWO_LEVEL_FROM (solver/model.py): 54,000 particles
     setup = v.TankSetup(dim=3, resolution=30)
     yield "tank 3D, 30 deep", parse_scene(v.tank_toml(setup), "tank 3D, 30 deep")
     yield "boiling tank (fixed 4 x 4)", parse_scene(BOILING, "boiling")

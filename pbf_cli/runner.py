@@ -111,8 +111,7 @@ class Simulation:
         # solver.cfl = "auto" as the number this run uses (solver/model.py)
         cfl = resolve_cfl(s.cfl, second_level_runs(s.coarse_correction, self.layout.particles,
                                                     scene.domain.size, self.model.h))
-        scene = dataclasses.replace(scene, solver=dataclasses.replace(s, cfl=cfl))
-        self.scene = scene
+        self.scene = scene = dataclasses.replace(scene, solver=dataclasses.replace(s, cfl=cfl))
         s = scene.solver
         positions, velocities = seed_positions(scene, self.layout)
         self.n = len(positions)

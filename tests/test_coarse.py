@@ -308,7 +308,7 @@ def test_a_run_of_the_first_coarse_correction_does_not_resume_on_this_one():
 def test_two_level_default_is_the_same_bytes_on_one_and_two_threads(tmp_path):
     """A 3D scene past TWO_LEVEL_FROM in the default mode: the coarse solve of the first pass
     and the local peak passes (their lists are filled in thread order) leave every byte equal."""
-    from pbf_cli.solver.pbf import TWO_LEVEL_FROM
+    from pbf_cli.solver.model import TWO_LEVEL_FROM
 
     manifest = run_on_one_and_two_threads(tmp_path, 3, spacing=0.0065)
     assert manifest["particles"] >= TWO_LEVEL_FROM

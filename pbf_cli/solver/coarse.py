@@ -19,7 +19,7 @@ left them compressed against it (tests/test_obstacles.py), with or without the c
 the obstacle counted as solid.
 
 The loop after it is the same loop to the same target: the grid only gives it a better start.
-From pbf.TWO_LEVEL_FROM particles the grid also makes the loop's first correction, steps 1-3 on
+From model.TWO_LEVEL_FROM particles the grid also makes the loop's first correction, steps 1-3 on
 the compression the loop's first pass measured above the error target (`classify(allowed)`).
 Sums are integer (fixed point), so the result is the same on any thread count.
 """
@@ -28,9 +28,9 @@ import math
 
 import taichi as ti
 
-# The grid's size rules live with the model, where the runner and `pbf validate` (no Taichi)
-# read them too: which scenes run the coarse correction decides solver.cfl = "auto".
-from .model import CELL_RADII, MAX_CELLS_PER_PARTICLE, coarse_fits, coarse_shape  # noqa: F401
+# The grid's size rules (which scenes it fits) live in model.py, where the runner and `pbf
+# validate` (no Taichi) read them too: they decide solver.cfl = "auto".
+from .model import CELL_RADII, coarse_shape
 
 SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
 SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS

@@ -39,11 +39,11 @@ import numpy as np
 import taichi as ti
 
 from .boundary import Boundary
-from .coarse import MEASURED_STRENGTH, STRENGTH, CoarseCorrection, coarse_fits
+from .coarse import MEASURED_STRENGTH, STRENGTH, CoarseCorrection
 from .grid import LANES, NeighbourGrid
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
-from .model import (TWO_LEVEL_FROM, Model, cubic_norm, kernel_grad_mag, kernel_value,
-                    neighbour_capacity, poly6_norm, spiky_grad_norm)
+from .model import (Model, coarse_fits, cubic_norm, kernel_grad_mag, kernel_value,
+                    neighbour_capacity, poly6_norm, second_level_runs, spiky_grad_norm)
 
 
 # Compression (mean, and of the most compressed particle) above which the Jacobi loop is not
@@ -144,7 +144,8 @@ class PBFSolver:
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
             self.coarse = CoarseCorrection(dim, n, model.h, model.spacing, domain_min, extent,
                                            self.boundary)
-        self.two_level = self.coarse is not None and n >= TWO_LEVEL_FROM
+        # the same rule that resolves solver.cfl = "auto" (model.py)
+        self.two_level = second_level_runs(terms.coarse_correction, n, extent, model.h)
         if self.two_level:
             self.marks = ti.field(ti.i32, n)  # a particle's ring around the peak (0: none)
             self.moving = ti.field(ti.i32, n)  # the particles a local pass moves, any order
