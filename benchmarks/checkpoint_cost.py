@@ -67,10 +67,10 @@ def main() -> None:
     args = ap.parse_args()
 
     from pbf_cli import __version__
-    from pbf_cli.backend import init_taichi
     from pbf_cli.io.checkpoint import list_checkpoints, load_checkpoint, save_checkpoint
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import parse_scene
+    from pbf_cli.scene.parse import parse_scene
+    from pbf_cli.sim.backend import init_taichi
+    from pbf_cli.sim.runner import Simulation
 
     init_taichi("cpu", args.threads)
     import taichi as ti

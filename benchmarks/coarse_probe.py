@@ -84,11 +84,11 @@ def main() -> None:
                          "or of the committed state (the last pass's, free)")
     args = ap.parse_args()
 
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", None)
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import parse_scene
+    from pbf_cli.scene.parse import parse_scene
+    from pbf_cli.sim.runner import Simulation
 
     path = "configs/dam_break_3d.toml"
     text = "\n".join(line for line in Path(path).read_text().splitlines()

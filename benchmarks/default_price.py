@@ -21,8 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pbf_cli.backend import init_taichi  # noqa: E402
-from pbf_cli.scene import load_scene  # noqa: E402
+from pbf_cli.scene.parse import load_scene  # noqa: E402
+from pbf_cli.sim.backend import init_taichi  # noqa: E402
 
 SCENES = ("configs/dam_break_3d.toml", "configs/paper_3d.toml")
 
@@ -45,7 +45,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per run")
     args = ap.parse_args()
     init_taichi("cpu")
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     print("| scene | mode | particles | substeps / frame | iterations / substep | mean "
           "compression | max compression | wall s per simulated s |")

@@ -39,7 +39,7 @@ def median_ms(fn, calls: int, sync) -> float:
 def dispatch(threads: int | None, calls: int) -> None:
     import taichi as ti
 
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", threads)
     a, b = ti.field(ti.f32, 2000), ti.field(ti.f32, 2000)
@@ -67,9 +67,9 @@ def dispatch(threads: int | None, calls: int) -> None:
 def paired(frame: int, calls: int) -> None:
     import taichi as ti
 
-    from pbf_cli.backend import init_taichi
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import parse_scene
+    from pbf_cli.scene.parse import parse_scene
+    from pbf_cli.sim.backend import init_taichi
+    from pbf_cli.sim.runner import Simulation
 
     init_taichi("cpu", None)
     path = ROOT / "configs" / "dam_break_3d.toml"

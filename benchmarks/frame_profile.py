@@ -35,13 +35,13 @@ def main() -> None:
     args = ap.parse_args()
     first, last = (int(x) for x in args.frames.split(":"))
 
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", args.threads)
     import taichi as ti
 
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import parse_scene
+    from pbf_cli.scene.parse import parse_scene
+    from pbf_cli.sim.runner import Simulation
 
     text = "\n".join(line for line in Path(args.scene).read_text().splitlines()
                      if not line.strip().startswith(("iterations", "substeps")))

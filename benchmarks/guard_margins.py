@@ -21,10 +21,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pbf_cli import validation as v  # noqa: E402
-from pbf_cli.backend import init_taichi  # noqa: E402
-from pbf_cli.guard import MAX_CFL, Bounds  # noqa: E402
-from pbf_cli.scene import load_scene, parse_scene  # noqa: E402
+from pbf_cli.measure import validation as v  # noqa: E402
+from pbf_cli.scene.parse import load_scene, parse_scene  # noqa: E402
+from pbf_cli.sim.backend import init_taichi  # noqa: E402
+from pbf_cli.sim.guard import MAX_CFL, Bounds  # noqa: E402
 
 BOILING = """[scene]
 name = "boiling_tank"
@@ -84,7 +84,7 @@ def cases(frames: int):
 
 
 def measure(scene) -> dict:
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(unguarded(scene))
     worst = dict.fromkeys(("mean_compression", "max_compression", "cfl", "energy_gain"), 0.0)

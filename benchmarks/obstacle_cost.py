@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def preprocessing(triangles: int) -> None:
-    from pbf_cli.geometry import sdf_bytes, sdf_grid
-    from pbf_cli.scene import load_scene
+    from pbf_cli.geometry.solids import sdf_bytes, sdf_grid
+    from pbf_cli.scene.parse import load_scene
 
     minor = 100
     major = max(triangles // (2 * minor), 3)
@@ -50,7 +50,7 @@ def preprocessing(triangles: int) -> None:
         t0 = time.perf_counter()
         sc = load_scene(tmp / "scene.toml")  # reads, checks and transforms the mesh
         t1 = time.perf_counter()
-        from pbf_cli.geometry import obstacle_solids
+        from pbf_cli.geometry.solids import obstacle_solids
 
         (solid,) = obstacle_solids(sc)
         spacing = sc.fluid.spacing
@@ -65,9 +65,9 @@ def preprocessing(triangles: int) -> None:
 
 
 def substep_cost(substeps: int) -> None:
-    from pbf_cli.backend import init_taichi
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import load_scene
+    from pbf_cli.scene.parse import load_scene
+    from pbf_cli.sim.backend import init_taichi
+    from pbf_cli.sim.runner import Simulation
 
     init_taichi("cpu", threads=None)
     with_rock = load_scene(ROOT / "configs" / "obstacle_3d.toml")
@@ -143,10 +143,10 @@ sphere = { centre = [0.2, 0.14, 0.2], radius = 0.08 }
 
 
 def rest(text: str = REST_SCENE) -> None:
-    from pbf_cli.backend import init_taichi
-    from pbf_cli.geometry import obstacle_solids
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import parse_scene
+    from pbf_cli.geometry.solids import obstacle_solids
+    from pbf_cli.scene.parse import parse_scene
+    from pbf_cli.sim.backend import init_taichi
+    from pbf_cli.sim.runner import Simulation
 
     init_taichi("cpu", threads=None)
     sc = parse_scene(text, "<rest>")

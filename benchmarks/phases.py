@@ -20,13 +20,13 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args()
 
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", args.threads)
     import taichi as ti
 
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import load_scene
+    from pbf_cli.scene.parse import load_scene
+    from pbf_cli.sim.runner import Simulation
 
     scene = load_scene(args.scene)
     sim = Simulation(scene)

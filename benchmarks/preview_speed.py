@@ -13,7 +13,6 @@ import io
 import statistics
 import time
 
-
 from pbf_cli.look.preview import Previewer, colouring, frame_values, parse_size, write_png
 from pbf_cli.look.run_folder import Run
 

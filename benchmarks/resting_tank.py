@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from pbf_cli.backend import init_taichi
-from pbf_cli.scene import parse_scene
+from pbf_cli.scene.parse import parse_scene
+from pbf_cli.sim.backend import init_taichi
 
 SCENES = {
     2: "[domain]\nmin=[0,0]\nmax=[0.5,0.6]\n[fluid]\nspacing=0.01\n[[fluid.block]]\n"
@@ -26,7 +26,7 @@ SCENES = {
 
 
 def measure(dim: int, kernel: str, substeps: int, iterations: int, seconds: float) -> dict:
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     text = (f"[scene]\ndimension={dim}\nfps=30\n" + SCENES[dim] +
             f"[solver]\nsubsteps={substeps}\niterations={iterations}\nkernel=\"{kernel}\"\n")

@@ -37,8 +37,8 @@ import time
 
 
 def build(particles: int):
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import load_scene
+    from pbf_cli.scene.parse import load_scene
+    from pbf_cli.sim.runner import Simulation
 
     scene = load_scene("configs/dam_break_3d.toml")
     scene = dataclasses.replace(scene, fluid=dataclasses.replace(scene.fluid, particles=particles))
@@ -49,7 +49,7 @@ def build(particles: int):
 
 
 def child_memory(particles: int, threads: int | None) -> None:
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", threads)
     sim, step = build(particles)
@@ -61,7 +61,7 @@ def child_memory(particles: int, threads: int | None) -> None:
 
 def paired_times(sizes: list[int], rounds: int, timed: int, warmup: int,
                  threads: int | None) -> dict:
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", threads)
     import taichi as ti

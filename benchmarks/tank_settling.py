@@ -27,10 +27,10 @@ def main() -> None:
     sys.path.insert(0, args.checkout)
     import numpy as np
 
-    from pbf_cli import validation as v
-    from pbf_cli.backend import init_taichi
-    from pbf_cli.runner import Simulation
-    from pbf_cli.scene import parse_scene
+    from pbf_cli.measure import validation as v
+    from pbf_cli.scene.parse import parse_scene
+    from pbf_cli.sim.backend import init_taichi
+    from pbf_cli.sim.runner import Simulation
 
     init_taichi("cpu")
     setup = v.TankSetup(dim=3, resolution=args.resolution, seconds=args.seconds)

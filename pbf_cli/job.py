@@ -20,12 +20,13 @@ from pathlib import Path
 from typing import Callable
 
 from . import __version__
+from .errors import SceneError
+from .geometry.seeding import MAX_PARTICLES, Layout, plan_layout
 from .io.checkpoint import CHECKPOINT_DIR, Checkpoint, find_checkpoint, save_checkpoint
 from .io.lock import LockHeld, OutputLock
 from .io.manifest import JOURNAL, MANIFEST, Manifest
 from .io.ply import PlyExporter, frame_name
-from .layout import MAX_PARTICLES, Layout, plan_layout
-from .scene import MAX_FRAMES, Scene, SceneError
+from .scene.schema import MAX_FRAMES, Scene
 from .solver.model import estimate_memory
 
 
@@ -119,7 +120,7 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
     need = estimate_memory(scene.dim, layout.particles, layout.spacing, scene.solver.kernel_ratio,
                            scene.domain.size, scene.solver.vorticity is not None)
     if scene.obstacles:
-        from .geometry import obstacle_memory
+        from .geometry.solids import obstacle_memory
 
         need += obstacle_memory(scene, layout.spacing, scene.solver.kernel_ratio * layout.spacing)
     have = machine_memory()
@@ -333,7 +334,7 @@ class Job:
     def run(self, progress: Callable | None = None) -> JobResult:
         """Simulate and write (Taichi initialised). Raises WriteFailed, JobInterrupted,
         SimulationError; whatever is on disk stays consistent."""
-        from .runner import Simulation, SimulationError
+        from .sim.runner import Simulation, SimulationError
 
         plan, scene, out = self.plan, self.scene, self.out
         assert plan is not None, "Job.open() first"

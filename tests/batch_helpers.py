@@ -17,7 +17,8 @@ from pathlib import Path
 
 from click.testing import CliRunner
 
-from pbf_cli.cli import main
+from pbf_cli.commands import main
+
 from tiny_scenes import scene, to_toml
 
 PBF = [sys.executable, "-m", "pbf_cli"]

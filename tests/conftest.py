@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture
 def taichi_cpu():
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
 
     init_taichi("cpu", threads=None)
     yield

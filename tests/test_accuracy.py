@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from pbf_cli import validation as v
-from pbf_cli.bench import pareto, plot_pareto, select_configs, sweep_configs
-from pbf_cli.cli import main
-from pbf_cli.scene import parse_scene
+from pbf_cli.commands import main
+from pbf_cli.measure import validation as v
+from pbf_cli.measure.bench import pareto, plot_pareto, select_configs, sweep_configs
+from pbf_cli.scene.parse import parse_scene
 
 COLUMN_2D = """
     [scene]
@@ -39,7 +39,7 @@ METRIC_KEYS = ("mean_compression", "max_compression", "solver_error", "iteration
 
 
 def run_frames(text):
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(textwrap.dedent(text)))
     stats = []
@@ -51,7 +51,7 @@ def run_frames(text):
 
 
 def test_error_target_is_reached_and_iterations_reported(taichi_cpu):
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(textwrap.dedent(COLUMN_2D.format(
         solver="max_density_error = 0.0005\n    min_iterations = 2\n    max_iterations = 200\n"
@@ -290,7 +290,7 @@ SLIDING = """
 
 
 def test_wall_friction_is_optional_and_slows_a_sliding_layer(taichi_cpu):
-    from pbf_cli.scene import SceneError
+    from pbf_cli.errors import SceneError
 
     free = parse_scene(textwrap.dedent(SLIDING))
     rough = parse_scene(textwrap.dedent(SLIDING) + "[solver.wall_friction]\nc_f = 0.05\n")
@@ -299,7 +299,7 @@ def test_wall_friction_is_optional_and_slows_a_sliding_layer(taichi_cpu):
     with pytest.raises(SceneError, match="solver.wall_friction.cf"):
         parse_scene(textwrap.dedent(SLIDING) + "[solver.wall_friction]\ncf = 0.05\n")
 
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     speeds = []
     for scene in (free, rough):

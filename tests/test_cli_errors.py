@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from pbf_cli.cli import main
+from pbf_cli.commands import main
+
 from tiny_scenes import del_key, set_key, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent

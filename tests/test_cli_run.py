@@ -1,5 +1,5 @@
 """`pbf run` end to end (2D and 3D), the manifest, stdout discipline, the help and version
-commands, a light `import pbf_cli.cli`, and memory that follows the particle count."""
+commands, a light `import pbf_cli.commands`, and memory that follows the particle count."""
 
 import hashlib
 import json
@@ -16,9 +16,10 @@ import trimesh
 from click.testing import CliRunner
 
 import pbf_cli
-from pbf_cli.cli import main
-from pbf_cli.layout import plan_layout, seed_positions
-from pbf_cli.scene import load_scene
+from pbf_cli.commands import main
+from pbf_cli.geometry.seeding import plan_layout, seed_positions
+from pbf_cli.scene.parse import load_scene
+
 from tiny_scenes import TINY_2D, TINY_3D, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -159,9 +160,9 @@ def test_console_script_and_module_agree_on_the_version():
 def test_cli_import_and_validate_do_not_import_taichi():
     proc = _python("""
         import sys
-        import pbf_cli.cli
-        assert "taichi" not in sys.modules, "import pbf_cli.cli pulled in taichi"
-        from pbf_cli.cli import main
+        import pbf_cli.commands
+        assert "taichi" not in sys.modules, "import pbf_cli.commands pulled in taichi"
+        from pbf_cli.commands import main
         try:
             main(["validate", sys.argv[1]], standalone_mode=False)
         finally:
@@ -194,7 +195,7 @@ def test_sparse_scene_in_a_100m_domain_runs_in_modest_memory(tmp_path):
     out = tmp_path / "out"
     proc = _python("""
         import resource, sys
-        from pbf_cli.cli import main
+        from pbf_cli.commands import main
         main(["run", sys.argv[1], "--out", sys.argv[2], "--quiet"], standalone_mode=False)
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # KiB on Linux
     """, str(scene_path), str(out), timeout=300)

@@ -13,9 +13,10 @@ import json
 import numpy as np
 import pytest
 
-from batch_helpers import ROOT, pbf, same_frames, spawn, write_scene
-from pbf_cli.scene import parse_scene
+from pbf_cli.scene.parse import parse_scene
 from pbf_cli.solver import coarse as C
+
+from batch_helpers import ROOT, pbf, same_frames, spawn, write_scene
 from tiny_scenes import PLAIN_2D, TINY_3D, to_toml
 
 
@@ -79,7 +80,7 @@ def numpy_gradient(x, phi, origin, cell):
 @pytest.mark.parametrize("allowed", [0.0, 0.005], ids=["all", "above-target"])
 @pytest.mark.parametrize("spec", [PLAIN_2D, TINY_3D], ids=["2d", "3d"])
 def test_coarse_step_matches_numpy(taichi_cpu, spec, allowed):
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(default_mode(spec))))
     s, dim = sim.solver, sim.scene.dim
@@ -135,7 +136,7 @@ def test_the_serial_sweeps_give_the_parallel_sweeps_bits(taichi_cpu):
     """A grid of few fluid cells sweeps in one thread (one launch); a big grid sweeps in
     parallel loops. Both must give the same phi, in the fluid and in the solid cells a pusher
     makes (phi carried into them from their open neighbours)."""
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(default_mode(TINY_3D))))
     s, coarse = sim.solver, sim.solver.coarse
@@ -160,7 +161,7 @@ def test_the_serial_sweeps_give_the_parallel_sweeps_bits(taichi_cpu):
 
 
 def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(default_mode(PLAIN_2D))))
     s = sim.solver
@@ -177,7 +178,7 @@ def test_an_uncompressed_state_is_left_where_it_is(taichi_cpu):
 def test_the_coarse_step_lowers_a_bulk_compression(taichi_cpu):
     """Squeezed 2 % along y (every layer closer), the layer's densities measured, one coarse
     step: the mean compression the next lambda pass measures is lower."""
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(default_mode(PLAIN_2D))))
     s = sim.solver
@@ -225,7 +226,8 @@ def test_default_mode_is_the_same_bytes_on_one_and_two_threads(tmp_path):
 def test_scenes_with_obstacles_run_without_it():
     """Cells of 2h do not resolve an obstacle: its scenes default to the loop alone, and ask
     for the coarse step in vain (one clear error naming the key)."""
-    from pbf_cli.scene import SceneError, load_scene
+    from pbf_cli.errors import SceneError
+    from pbf_cli.scene.parse import load_scene
 
     path = ROOT / "configs" / "obstacle_3d.toml"
     assert not load_scene(path).solver.coarse_correction
@@ -242,8 +244,8 @@ def test_a_local_peak_pass_moves_only_the_peak_and_leaves_a_full_pass_nothing_to
     and a ring of neighbours; the lambdas and densities they leave are, for every particle,
     the ones a full pass over the whole fluid computes (no particle outside the remeasured
     set, nor a neighbour of it, moved)."""
-    from pbf_cli.runner import Simulation
-    from pbf_cli.solver.pbf import LOCAL_RINGS
+    from pbf_cli.sim.runner import Simulation
+    from pbf_cli.solver.tuning import LOCAL_RINGS
 
     spec = default_mode(TINY_3D)
     spec["fluid"]["spacing"] = 0.0065  # past TWO_LEVEL_FROM particles
@@ -294,7 +296,7 @@ def test_a_run_of_the_first_coarse_correction_does_not_resume_on_this_one():
     from 50,000 particles under the same key, so the identity hash of a scene that runs it
     moved (`paper_3d`'s was c016b825...; its frames below 50,000 particles are unchanged), and
     a scene without it keeps its hash."""
-    from pbf_cli.scene import load_scene
+    from pbf_cli.scene.parse import load_scene
 
     scene = load_scene(ROOT / "configs" / "paper_3d.toml")
     assert scene.solver.coarse_correction

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from pbf_cli.cli import main
-from pbf_cli.geometry import obstacle_solids
+from pbf_cli.commands import main
+from pbf_cli.geometry.solids import obstacle_solids
 from pbf_cli.io.ply import read_ply
-from pbf_cli.scene import load_scene
+from pbf_cli.scene.parse import load_scene
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d", "obstacle_3d", "fill_3d",
@@ -81,7 +81,7 @@ def test_dam_break_3d_matches_splishsplash_dambreakmodel():
     assert block.min == (-1.95, 0.05, -0.5) and block.max == (-0.95, 1.05, 0.5)
     assert sc.solver.iterations == 5
     assert 1.0 / (sc.scene.fps * sc.solver.substeps) == pytest.approx(0.002)
-    from pbf_cli.layout import plan_layout
+    from pbf_cli.geometry.seeding import plan_layout
 
     layout = plan_layout(sc)
     assert layout.particles == 39**3 and layout.lattice == ((39, 39, 39),)

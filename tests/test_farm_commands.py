@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import itertools
+
 import tomllib
 
-from batch_helpers import pbf, write_scene
 from pbf_cli.farm.submit import split_frames
-from pbf_cli.scene import load_scene
+from pbf_cli.scene.parse import load_scene
+
+from batch_helpers import pbf, write_scene
 from tiny_scenes import TINY_2D
 
 

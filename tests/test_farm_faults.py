@@ -18,10 +18,11 @@ import time
 import numpy as np
 import pytest
 
-from batch_helpers import digests, pbf, same_frames, spawn, stop, wait_for, write_scene
 from pbf_cli.io.lock import LOCK, LockHeld, OutputLock
 from pbf_cli.io.manifest import MANIFEST, Manifest
 from pbf_cli.io.ply import read_ply
+
+from batch_helpers import digests, pbf, same_frames, spawn, stop, wait_for, write_scene
 from tiny_scenes import PLAIN_2D, TINY_2D
 
 LAST, EVERY = 12, 4
@@ -252,7 +253,8 @@ def test_memory_check_uses_the_cgroup_limit(tmp_path):
 
 def test_capacity_check_refuses_a_scene_over_the_cgroup_limit(tmp_path, monkeypatch, scene_file):
     from pbf_cli import job
-    from pbf_cli.scene import SceneError, load_scene
+    from pbf_cli.errors import SceneError
+    from pbf_cli.scene.parse import load_scene
 
     sc = load_scene(scene_file)
     _, need = job.check_capacity(sc)
@@ -295,7 +297,7 @@ def test_json_log_stays_json_when_taichi_raises(tmp_path, monkeypatch, scene_fil
     """Fault injection: Taichi's own runtime error raised from inside a frame."""
     import taichi as ti
 
-    from pbf_cli import runner
+    from pbf_cli.sim import runner
 
     calls = {"n": 0}
     advance = runner.Simulation.advance_frame

@@ -12,10 +12,10 @@ import json
 import time
 
 import pytest
+from test_farm_faults import blow_up_scene
 
 from batch_helpers import pbf, same_frames, write_scene
 from slurm_cluster import SlurmCluster, available
-from test_farm_faults import blow_up_scene
 from tiny_scenes import TINY_2D
 
 WHY = available()

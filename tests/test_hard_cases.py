@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pbf_cli.scene import parse_scene
+from pbf_cli.scene.parse import parse_scene
 
 G = 9.81
 
@@ -21,7 +21,7 @@ def simulate(text, override=None, frames=None):
 
     override(sim) -> positions replaces the seeded positions (at rest) before the first step.
     Returns (sim, per-frame stats, per-frame states)."""
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     scene = parse_scene(textwrap.dedent(text), "<hard case>")
     if frames is not None:
@@ -198,8 +198,8 @@ def test_one_substep_per_frame_at_24_fps_is_refused_or_runs_finite_unguarded(tai
                                                                             write_scene):
     from click.testing import CliRunner
 
-    from pbf_cli.cli import main
-    from pbf_cli.runner import AccuracyError, Simulation
+    from pbf_cli.commands import main
+    from pbf_cli.sim.runner import AccuracyError, Simulation
 
     text = """
         [scene]

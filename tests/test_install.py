@@ -14,7 +14,7 @@ from pathlib import Path
 
 from click.testing import CliRunner
 
-from pbf_cli.cli import main
+from pbf_cli.commands import main
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNDLED = sorted(p.stem for p in (ROOT / "configs").glob("*.toml"))
@@ -70,8 +70,8 @@ def test_wheel_installed_into_a_fresh_venv_has_its_scenes(tmp_path):
     assert _run([pbf, "scenes", "dam_break_3d"], cwd=work, env=env).stdout \
         == (ROOT / "configs" / "dam_break_3d.toml").read_text()
     check = textwrap.dedent("""
-        import pbf_cli, pbf_cli.bench as b, pbf_cli.bundled as s
-        from pbf_cli.scene import load_scene
+        import pbf_cli, pbf_cli.measure.bench as b, pbf_cli.scene.bundled as s
+        from pbf_cli.scene.parse import load_scene
         print(pbf_cli.__file__)
         for name in b.DEFAULT_SCENES:  # what `pbf bench` runs by default
             print(load_scene(s.resolve_scene(name)).source)
@@ -91,7 +91,7 @@ def test_c_level_output_is_silenced_and_ours_kept(tmp_path):
     before and after is kept in order."""
     code = textwrap.dedent("""
         import ctypes, os, sys
-        from pbf_cli.backend import silenced_descriptors
+        from pbf_cli.sim.backend import silenced_descriptors
         libc = ctypes.CDLL(None)
         print("before", flush=False)
         with silenced_descriptors():

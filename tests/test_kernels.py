@@ -7,11 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from pbf_cli.layout import plan_layout, seed_positions
-from pbf_cli.scene import parse_scene
+from pbf_cli.geometry.seeding import plan_layout, seed_positions
+from pbf_cli.scene.parse import parse_scene
 from pbf_cli.solver import model as M
-from pbf_cli.solver.model import (build_model, lattice_offsets, poly6, poly6_norm,
-                                  spiky_grad_mag, spiky_grad_norm)
+from pbf_cli.solver.model import (
+    build_model,
+    lattice_offsets,
+    poly6,
+    poly6_norm,
+    spiky_grad_mag,
+    spiky_grad_norm,
+)
+
 from tiny_scenes import TINY_2D, TINY_3D, scene, to_toml
 
 DIMS = (2, 3)
@@ -198,7 +205,7 @@ def test_solver_gradient_is_antisymmetric_for_coincident_particles(taichi_cpu):
     particles a hashed direction; swapping the pair must negate it."""
     import taichi as ti
 
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(TINY_2D)))
     solver = sim.solver
@@ -280,7 +287,7 @@ def test_seeded_lattice_sits_at_rest_density(dim, ratio, kernel):
 def test_walls_complete_the_lattice_density(taichi_cpu, base, ratio):
     """A particle next to a wall or in a corner gets density ratio 1 from the wall's ghost lattice:
     every initial particle whose kernel does not reach the free surface is at 1 within 1e-4."""
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     data = scene(base) if ratio == 2.0 else scene(base, **{"solver.kernel_ratio": ratio})
     sim = Simulation(parse_scene(to_toml(data)))

@@ -15,11 +15,12 @@ import trimesh
 from click.testing import CliRunner
 from PIL import Image
 
-from pbf_cli.cli import main
-from pbf_cli.look.splat import splat
+from pbf_cli.commands import main
 from pbf_cli.look.run_folder import Frame
+from pbf_cli.look.splat import splat
 from pbf_cli.look.surface import encode_surface, reconstruct
-from pbf_cli.scene import Surface
+from pbf_cli.scene.schema import Surface
+
 from tiny_scenes import TINY_2D, TINY_3D, scene, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -217,7 +218,7 @@ def test_surface_keys_are_checked(write_scene):
 
 def _without(module: str, *args, cwd=None) -> subprocess.CompletedProcess:
     """pbf in a child whose `import module` fails, as on an install without the extra."""
-    code = (f"import sys; sys.modules[{module!r}] = None; from pbf_cli.cli import main; "
+    code = (f"import sys; sys.modules[{module!r}] = None; from pbf_cli.commands import main; "
             f"sys.argv[0] = 'pbf'; main()")
     return subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True,
                           text=True, timeout=120, cwd=cwd)

@@ -14,11 +14,16 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from pbf_cli.cli import main
-from pbf_cli.geometry import (build_solid, mesh_inside, obstacle_shifts, obstacle_solids,
-                              sdf_grid)
+from pbf_cli.commands import main
+from pbf_cli.geometry.solids import (
+    build_solid,
+    mesh_inside,
+    obstacle_shifts,
+    obstacle_solids,
+    sdf_grid,
+)
 from pbf_cli.io.ply import read_ply
-from pbf_cli.scene import load_scene, parse_scene
+from pbf_cli.scene.parse import load_scene, parse_scene
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
@@ -255,7 +260,7 @@ def test_validate_lists_obstacles_and_removed_points(tmp_path):
     result = CliRunner().invoke(main, ["validate", str(scene)])
     removed = next(x for x in result.stdout.splitlines() if x.startswith("removed:"))
     sc = load_scene(scene)
-    from pbf_cli.layout import plan_layout, seed_positions
+    from pbf_cli.geometry.seeding import plan_layout, seed_positions
 
     layout = plan_layout(sc)
     pos, _ = seed_positions(sc, layout)
@@ -285,7 +290,7 @@ def test_2d_polygon_obstacle_and_circle_of_fluid(tmp_path):
     sc = load_scene(scene)
     (solid,) = obstacle_solids(sc)
     assert solid.lo == pytest.approx([0.405] * 2) and solid.hi == pytest.approx([0.605] * 2)
-    from pbf_cli.layout import plan_layout, seed_positions
+    from pbf_cli.geometry.seeding import plan_layout, seed_positions
 
     layout = plan_layout(sc)
     pos, _ = seed_positions(sc, layout)

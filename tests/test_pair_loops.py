@@ -13,8 +13,9 @@ the refresh of a particle compressed past REFRESH_ABOVE.
 import numpy as np
 import pytest
 
-from pbf_cli.scene import parse_scene
+from pbf_cli.scene.parse import parse_scene
 from pbf_cli.solver import model as M
+
 from tiny_scenes import TINY_2D, TINY_3D, to_toml
 
 BOXES = {2: (TINY_2D, 0.10, 0.25), 3: (TINY_3D, 0.07, 0.23)}
@@ -45,7 +46,7 @@ def _brute_force(sim, s):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_pair_loops_match_brute_force(taichi_cpu, dim):
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
     from pbf_cli.solver.grid import LANES
 
     spec, lo, hi = BOXES[dim]
@@ -98,8 +99,8 @@ REUSE_BOXES = {2: (TINY_2D, 0.06, 0.34), 3: (TINY_3D, 0.07, 0.23)}
 def test_lambda_passes_with_reused_denominators_match_brute_force(taichi_cpu, dim):
     import copy
 
-    from pbf_cli.runner import Simulation
-    from pbf_cli.solver.pbf import REFRESH_ABOVE
+    from pbf_cli.sim.runner import Simulation
+    from pbf_cli.solver.tuning import REFRESH_ABOVE
 
     spec, lo, hi = REUSE_BOXES[dim]
     spec = copy.deepcopy(spec)

@@ -4,13 +4,14 @@ pusher), a resting tank at rest density and off the floor, free fall at g."""
 import numpy as np
 import pytest
 
-from pbf_cli.pusher import wall_position
-from pbf_cli.scene import parse_scene
+from pbf_cli.geometry.motion import wall_position
+from pbf_cli.scene.parse import parse_scene
+
 from tiny_scenes import FALLING_2D, PLAIN_2D, TINY_2D, TINY_3D, to_toml
 
 
 def _simulation(data):
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     return Simulation(parse_scene(to_toml(data)))
 
@@ -87,7 +88,7 @@ def test_free_fall_accelerates_at_g(taichi_cpu):
 
 
 def test_blow_up_is_detected_with_the_frame(taichi_cpu):
-    from pbf_cli.runner import SimulationError
+    from pbf_cli.sim.runner import SimulationError
 
     sim = _simulation(PLAIN_2D)
     state = {k: v.copy() for k, v in sim.state().items()}

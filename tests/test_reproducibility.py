@@ -12,9 +12,10 @@ import json
 
 import pytest
 
-from batch_helpers import frames, pbf, same_frames, spawn, write_scene
 from pbf_cli.io.manifest import MANIFEST
-from pbf_cli.scene import load_scene
+from pbf_cli.scene.parse import load_scene
+
+from batch_helpers import frames, pbf, same_frames, spawn, write_scene
 from tiny_scenes import TINY_2D, TINY_3D
 
 
@@ -58,7 +59,7 @@ def test_cell_sort_is_the_canonical_stable_order():
     import numpy as np
     import taichi as ti
 
-    from pbf_cli.backend import init_taichi
+    from pbf_cli.sim.backend import init_taichi
     from pbf_cli.solver.grid import NeighbourGrid
 
     init_taichi("cpu", threads=2)

@@ -19,13 +19,19 @@ import sys
 import numpy as np
 import pytest
 
-from batch_helpers import digests, frames, pbf, same_frames, spawn, stop, wait_for, write_scene
-from pbf_cli.io.checkpoint import (CheckpointError, find_checkpoint, list_checkpoints,
-                                   load_checkpoint, save_checkpoint)
+from pbf_cli.io.checkpoint import (
+    CheckpointError,
+    find_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
 from pbf_cli.io.lock import LOCK, LockHeld, OutputLock
 from pbf_cli.io.manifest import JOURNAL, MANIFEST, Manifest
 from pbf_cli.job import frame_range
-from pbf_cli.scene import load_scene
+from pbf_cli.scene.parse import load_scene
+
+from batch_helpers import digests, frames, pbf, same_frames, spawn, stop, wait_for, write_scene
 from tiny_scenes import TINY_2D
 
 LAST = 40  # frames 0..40

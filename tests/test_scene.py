@@ -6,9 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from pbf_cli.layout import plan_layout, seed_positions
-from pbf_cli.pusher import extent, wall_position
-from pbf_cli.scene import SceneError, load_scene, parse_scene
+from pbf_cli.errors import SceneError
+from pbf_cli.geometry.motion import extent, wall_position
+from pbf_cli.geometry.seeding import plan_layout, seed_positions
+from pbf_cli.scene.parse import load_scene, parse_scene
+
 from tiny_scenes import TINY_2D, TINY_3D, del_key, scene, to_toml
 
 ISSUE_EXAMPLE = """

@@ -6,8 +6,10 @@ import textwrap
 
 import pytest
 
+from pbf_cli.errors import SceneError
+from pbf_cli.scene.parse import parse_scene
+
 from batch_helpers import pbf, same_frames, spawn
-from pbf_cli.scene import SceneError, parse_scene
 
 COLLAPSE_2D = """
     [scene]
@@ -30,7 +32,7 @@ COLLAPSE_2D = """
 
 def collapse(**solver):
     """Per-frame (max compression, solver error, iterations x substeps) of the collapse."""
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     scene = parse_scene(textwrap.dedent(COLLAPSE_2D.format(solver="")), "<collapse>")
     scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, **solver))

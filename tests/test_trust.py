@@ -11,10 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from batch_helpers import digests, pbf, same_frames, spawn, wait_for
+from pbf_cli.errors import SceneError
 from pbf_cli.io.ply import read_ply
-from pbf_cli.scene import SceneError, parse_scene
+from pbf_cli.scene.parse import parse_scene
 from pbf_cli.solver.model import build_model, kernel_value
+
+from batch_helpers import digests, pbf, same_frames, spawn, wait_for
 
 # Three resting tanks, each filling its box's width: 20 layers in 2D and 3D, and 60 in 2D.
 TANKS = {
@@ -180,7 +182,7 @@ def test_the_boiling_fixed_tank_is_refused_before_anything_is_written(tmp_path, 
 
 
 def test_the_guard_catches_the_boiling_tank_even_without_the_refusal(taichi_cpu):
-    from pbf_cli.runner import AccuracyError, Simulation
+    from pbf_cli.sim.runner import AccuracyError, Simulation
 
     sim = Simulation(parse_scene(tank_toml("2d", "substeps = 4\niterations = 4"), "tank"))
     written = []
@@ -263,7 +265,7 @@ def test_redone_frames_are_the_same_bytes_across_threads_and_through_resume(tmp_
 
 
 def test_the_3d_hydrostatic_tank_validates(taichi_cpu):
-    from pbf_cli import validation as v
+    from pbf_cli.measure import validation as v
 
     r = v.run_tank(v.TankSetup(dim=3, resolution=8, seconds=0.5))
     assert abs(r.height_ratio - 1.0) <= v.HEIGHT_TOLERANCE
@@ -276,7 +278,7 @@ def test_the_substep_floor_travels_with_the_checkpoint(taichi_cpu, tmp_path):
     # halved a floor of 64 to 32, starting again from the scene's 4 and doubling would stop at
     # the first count that meets the target, which need not be 32.
     from pbf_cli.io.checkpoint import load_checkpoint, save_checkpoint
-    from pbf_cli.runner import Simulation
+    from pbf_cli.sim.runner import Simulation
 
     scene = parse_scene(tank_toml("2d", frames=2), "tank")
     sim = Simulation(scene)
@@ -292,7 +294,7 @@ def test_auto_cfl_is_two_only_where_the_second_coarse_level_runs():
     """solver.cfl = "auto" (the default): the larger step where the coarse correction's second
     level runs, whose loop meets the target there for less than the substeps it saves; 1
     elsewhere, so those scenes keep their frames and identity hashes."""
-    from pbf_cli.guard import MAX_CFL, Bounds
+    from pbf_cli.sim.guard import MAX_CFL, Bounds
     from pbf_cli.solver.model import TWO_LEVEL_FROM, resolve_cfl, second_level_runs
 
     n, h, tank = TWO_LEVEL_FROM, 0.05, (4.0, 3.0, 1.5)  # dam_break_3d's domain and support

@@ -13,10 +13,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from batch_helpers import pbf
 from pbf_cli.io.manifest import MANIFEST, Manifest
 from pbf_cli.io.ply import PlyExporter, frame_name
 from pbf_cli.io.verify import compare_runs, max_displacement, verify_dir
+
+from batch_helpers import pbf
 
 N, FRAMES = 50, 5
 

@@ -13,12 +13,15 @@ import itertools
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..scene import Scene, SceneError, parse_scene
+import tomllib
+
+from ..errors import SceneError
+from ..scene.parse import parse_scene
+from ..scene.schema import Scene
 
 
 class SweepError(ValueError):

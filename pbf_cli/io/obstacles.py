@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..geometry import obstacle_solids, surface_ply
-from ..scene import Scene
+from ..geometry.solids import obstacle_solids, surface_ply
+from ..scene.schema import Scene
 from .manifest import sha256_file
 from .ply import write_atomic
 

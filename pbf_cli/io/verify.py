@@ -14,9 +14,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from ..scene.schema import MAX_FRAMES
 from .manifest import MANIFEST, Manifest, sha256_file
 from .ply import read_ply
-from ..scene import MAX_FRAMES
 
 FRAME_FILE = re.compile(r"^frame_(\d+)\.ply$")
 

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry.motion import wall_position
 from ..io.ply import read_ply
 from ..io.verify import VerifyError, load_manifest
-from ..pusher import wall_position
-from ..scene import Oscillate, Pusher
+from ..scene.schema import Oscillate, Pusher
 
 
 class LookError(ValueError):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.ply import write_atomic
-from ..scene import Surface
+from ..scene.schema import Surface
 from .run_folder import Frame, LookError, Run
 
 # Post-processing as splashsurf recommends for SPH fluids (its README's dam break): weighted

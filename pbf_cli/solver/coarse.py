@@ -13,8 +13,8 @@ many passes to remove. Here it is removed first on a grid of cells of CELL_RADII
    (phi carried into solid cells from their open neighbours: no flux), and put back where the
    boundary admits it.
 
-Not in scenes with obstacles (scene.py refuses the key there): cells of 2h do not resolve an obstacle's shape, and the
-coarse push slid particles round a submerged box's corners inside its contact distance and
+Not in scenes with obstacles (the scene refuses the key there): cells of 2h do not resolve an
+obstacle's shape, and the coarse push slid particles round a submerged box's corners inside its contact distance and
 left them compressed against it (tests/test_obstacles.py), with or without the cells that cut
 the obstacle counted as solid.
 
@@ -32,38 +32,18 @@ import taichi as ti
 # validate` (no Taichi) read them too: they decide solver.cfl = "auto".
 from .model import CELL_RADII, coarse_shape
 
-SWEEPS = 30  # Jacobi sweeps of the coarse Poisson equation per substep
+# The measured constants (sweeps, air cells, cap, strengths) are in tuning.py's table.
+from .tuning import (  # noqa: F401
+    AIR_BELOW,
+    CELL_COMPRESSION_CAP,
+    FLUID_FILL,
+    SERIAL_BELOW_CELLS,
+    STRENGTH,
+    SWEEPS,
+)
+
 SWEEPS_PER_LAUNCH = 6  # even, and a divisor of SWEEPS
-# A cell is air (phi = 0: the free surface) when it holds fewer particles than this fraction of
-# its rest count and they are under-dense on average by more than AIR_BELOW: a cell that a wall
-# or the pusher cuts holds fewer particles, but at rest density, and as air it would draw the
-# fluid into the solid (it did, into a submerged box's corners, before obstacles were left out).
-FLUID_FILL = 0.75
-AIR_BELOW = 0.02
 FIXED_POINT = 1e6  # density ratio to integer (order-free sums); |rho/rho0 - 1| < 2e3 fits i64
-# The sweeps run in one thread when the fluid fills fewer cells than this (estimated from the
-# particles at rest spacing): a serial sweep costs ~20 ns a cell here, a parallel one half of
-# that on two cores plus a dispatch and a barrier (16-80 us: benchmarks/dispatch_cost.py).
-SERIAL_BELOW_CELLS = 4000
-# A cell's compression counts up to this: the grid is for the bulk near rest, and a pile-up far
-# from it (every particle in one cell: tests/test_hard_cases.py) is left to the Jacobi loop,
-# where a full-strength coarse push flung it apart.
-CELL_COMPRESSION_CAP = 0.05
-# The fraction of -grad phi applied. The full move over-corrects: in the headline second
-# (benchmarks/sim_second.py, one paired run) it left the fluid at 0.052 % mean compression, well
-# under the 0.1 % target, and fast enough for 6.9 substeps per frame where the loop alone needs
-# 6.5; half of it ran 3 % faster than the full move, at 6.4 substeps (three quarters: 3 %
-# faster too; a quarter: 9 % slower than half, and half moves the Martin & Moyce front errors
-# by at most 0.5 points from aeba429's: README, "Accuracy and validation").
-STRENGTH = 0.5
-# The fraction of -grad phi applied as a substep's first correction, phi from the densities the
-# first lambda pass measured above the error target (what the loop must remove; not a
-# prediction, so the full move). Paired headline seconds (README, "Speed at equal error"): 1.25
-# and 1.5 ran 2 % and 5 % faster than 1.0, but left a resting 3D tank livelier (max speed over
-# the last frames 0.14 and 0.22 against 0.12 m/s); on all the compression (no target
-# subtracted) it left the tank livelier too (0.13-0.25 m/s), and added to that correction's
-# Jacobi step instead of replacing it, it lifted the tank by 1-3 %.
-MEASURED_STRENGTH = 1.0
 
 
 @ti.data_oriented

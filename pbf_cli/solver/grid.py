@@ -17,7 +17,6 @@ import taichi as ti
 
 from .model import cell_table_size
 
-
 LANES = 8  # neighbour lists are read in whole vectors of this many slots (AVX2, f32)
 
 

@@ -14,23 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The measured crossovers (TWO_LEVEL_FROM, the CFL numbers of "auto") are in tuning.py.
+from .tuning import AUTO_CFL, AUTO_CFL_LARGE, TWO_LEVEL_FROM  # noqa: F401
+
 WALL_TABLE_SIZE = 1024
-
-
-# The coarse solve of the first pass and the local peak passes run from this many particles:
-# they cost a dozen launches and syncs and a second coarse solve (its grid spans the domain)
-# per substep, and save full passes, whose cost grows with the particles. `dam_break_3d` with
-# 8,000 / 15,000 / 30,000 / 45,000 / 59,319 / 100,000 particles took 1.9-2.0 / 1.42-1.48 /
-# 1.15 / 0.98-0.99 / 0.93-0.95 / 0.86-0.87x the time with them (README, "Speed at equal
-# error"). Below it, the coarse step before the loop only.
-TWO_LEVEL_FROM = 50_000
-# solver.cfl = "auto" (the error target's default): the larger CFL number where the coarse
-# correction's second level runs, whose loop meets the target at the larger dt for less than the
-# substeps it saves (the headline second of dam_break_3d: 0.79-0.82 of CFL 1's time, the same
-# compression); below TWO_LEVEL_FROM particles CFL 2 cost more (a 3D Martin & Moyce break of
-# 8,000 particles: 14.6 against 12.0 s), in 2D and with obstacles it was not measured.
-AUTO_CFL_LARGE = 2.0
-AUTO_CFL = 1.0
 
 
 CELL_RADII = 2  # the coarse correction's cell edge, in kernel radii h (solver/coarse.py)

@@ -13,13 +13,13 @@ from typing import Callable
 
 import numpy as np
 
+from ..geometry.motion import keyframe_speed, wall_position
+from ..geometry.motion import max_speed as pusher_speed
+from ..geometry.seeding import Layout, plan_layout, seed_positions
+from ..scene.schema import Scene
+from ..solver.model import Model, build_model, resolve_cfl, second_level_runs
 from . import metrics
 from .guard import Bounds, Energy, violation
-from .layout import Layout, plan_layout, seed_positions
-from .pusher import max_speed as pusher_speed
-from .pusher import wall_position
-from .scene import Scene, keyframe_speed
-from .solver.model import Model, build_model, resolve_cfl, second_level_runs
 
 # The error-target mode's substep controller (README, "Modes"). The iterations a target needs
 # fall steeply with dt, and a substep's fixed cost (neighbour search, prediction) is worth a few
@@ -71,7 +71,7 @@ class FrameReport:
 
 
 def terms_for(scene: Scene):
-    from .solver.pbf import Terms
+    from ..solver.pbf import Terms
 
     s = scene.solver
     return Terms(
@@ -102,7 +102,7 @@ class Simulation:
     """A scene being simulated; Taichi must be initialised before this is built."""
 
     def __init__(self, scene: Scene, layout: Layout | None = None):
-        from .solver.pbf import PBFSolver
+        from ..solver.pbf import PBFSolver
 
         self.layout = layout or plan_layout(scene)
         s = scene.solver
@@ -120,7 +120,7 @@ class Simulation:
         self.origin = local_origin(scene)
         obstacles = []
         if scene.obstacles:
-            from .geometry import obstacle_fields
+            from ..geometry.solids import obstacle_fields
 
             obstacles = obstacle_fields(scene, self.layout.spacing, self.model.h)
         lo, hi = self._local(scene.domain.min), self._local(scene.domain.max)
@@ -153,7 +153,7 @@ class Simulation:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
         self.solver.set_walls(self._local(lo), self._local(hi))
         if self.scene.obstacles:
-            from .geometry import obstacle_shifts
+            from ..geometry.solids import obstacle_shifts
 
             self.solver.boundary.set_obstacle_shifts(
                 obstacle_shifts(self.scene, t if t_from is None else t_from),
@@ -219,12 +219,13 @@ class Simulation:
             dt = left / n_left
             begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
             self._move_walls(t0 + elapsed, t0 + begun)
-            used, error, ok = self.solver.step(dt, iterations, s.max_density_error,
-                                               s.min_iterations, s.max_peak_error)
-            total, taken, met = total + used, taken + 1, met and ok
-            local += self.solver.local_passes
+            done = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations,
+                                    s.max_peak_error)
+            error = done.error
+            total, taken, met = total + done.corrections, taken + 1, met and done.met
+            local += done.local_passes
             cfl = max(cfl, speed * dt / d)
-            if not ok:
+            if not done.met:
                 missed = max(missed, error)
             if n_left == 1:
                 break

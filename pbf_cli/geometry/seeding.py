@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .scene import Scene, SceneError
+from ..errors import SceneError
+
+if TYPE_CHECKING:  # annotations only: geometry sits below the scene package
+    from ..scene.schema import Scene
 
 MAX_PARTICLES = 200_000_000
 
@@ -111,7 +115,7 @@ def _lattice(lo, n, d: float, dim: int) -> np.ndarray:
 
 def _block_points(scene: Scene, layout: Layout):
     """Per block: (its lattice points, those outside every obstacle), before any truncation."""
-    from .geometry import build_solid
+    from .solids import build_solid
 
     dim, d = scene.dim, layout.spacing
     obstacles = [build_solid(o.shape, dim, scene.source, f"obstacle[{k}]")

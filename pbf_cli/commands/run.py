@@ -1,8 +1,4 @@
-"""The `pbf` command: parse, load the scene, call the library, map errors to exit codes.
-
-Exit codes: 0 ok, 1 runtime failure (blow-up, disk full), 2 bad input. Taichi is imported only
-by the commands that simulate, so `pbf --help` and `pbf validate` stay fast.
-"""
+"""`pbf run`, `pbf validate`, `pbf verify`, `pbf checksum`: a scene in, frames out, and checked."""
 
 from __future__ import annotations
 
@@ -11,34 +7,11 @@ from pathlib import Path
 
 import click
 
-from . import __version__
+from ..errors import BadInput, RunFailed
+from .common import load_scene_arg, start_backend
 
 
-class BadInput(click.ClickException):
-    exit_code = 2
-
-
-class RunFailed(click.ClickException):
-    exit_code = 1
-
-
-def _load(path: str):
-    from .bundled import resolve_scene
-    from .scene import SceneError, load_scene
-
-    try:
-        return load_scene(resolve_scene(path))
-    except SceneError as e:
-        raise BadInput(str(e)) from None
-
-
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(__version__, prog_name="pbf")
-def main() -> None:
-    """Batch simulator of liquids by Position Based Fluids: TOML scene in, PLY frames out."""
-
-
-@main.command()
+@click.command()
 @click.argument("scene", type=click.Path(path_type=str))
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path),
               help="Folder for frame_NNNN.ply and manifest.json.")
@@ -72,7 +45,7 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
     folder), 2 bad input (scene, options, a folder in use or holding another scene),
     130 / 143 interrupted by SIGINT / SIGTERM after writing a checkpoint.
     """
-    from .joblog import JsonLog
+    from ..io.joblog import JsonLog
 
     log = JsonLog(frames=not quiet) if log_format == "json" else None
     try:
@@ -94,12 +67,18 @@ def run(scene, out, frames, arch, threads, overwrite, resume, log_format, quiet,
 
 def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbose,
          preview_every=None):
-    from .job import (Job, JobInterrupted, OutputError, OutputUnwritable, check_capacity,
-                      frame_range)
-    from .joblog import text_event
-    from .scene import SceneError
+    from ..errors import SceneError
+    from ..io.joblog import text_event
+    from ..job import (
+        Job,
+        JobInterrupted,
+        OutputError,
+        OutputUnwritable,
+        check_capacity,
+        frame_range,
+    )
 
-    sc = _load(scene)
+    sc = load_scene_arg(scene)
     first = 0
     if frames is not None:
         try:
@@ -108,7 +87,7 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
             raise BadInput(f"--frames: {e}") from None
         sc = sc.with_frames(last)
     emit = log.event if log is not None else (None if quiet else text_event)
-    from .look.commands import frame_outputs
+    from ..look.outputs import frame_outputs
 
     after_write = frame_outputs(sc, out, preview_every)
     try:
@@ -128,9 +107,9 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
         for w in warnings:  # first on stderr, once the job is sure to run
             if emit is not None:
                 emit({"event": "warning", "message": w})
-        _start_backend(arch, threads, verbose)
+        start_backend(arch, threads, verbose)
 
-        from .runner import SimulationError
+        from ..sim.runner import SimulationError
 
         start = job.plan.start.frame if job.plan.start is not None else 0
         report = log if log is not None else (None if quiet else _progress(job.last - start))
@@ -153,7 +132,7 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
 
 def _preflight(sc, layout) -> list[str]:
     """`pbf validate`'s checks: a scene it would refuse is bad input; returns its warnings."""
-    from .summary import preflight
+    from ..sim.summary import preflight
 
     warnings, refusal = preflight(sc, layout)
     if refusal is not None:
@@ -172,7 +151,7 @@ class Interrupted(click.ClickException):
         click.echo(f"pbf: {self.format_message()}", err=True)
 
 
-@main.command()
+@click.command()
 @click.argument("directory", type=click.Path(path_type=Path))
 @click.option("--against", type=click.Path(path_type=Path), default=None,
               metavar="MANIFEST_OR_DIR",
@@ -186,7 +165,7 @@ def verify(directory, against, tolerance):
     Without --against: every listed frame exists and matches its SHA-256, none is missing or
     extra. Exit 0 all match, 1 a mismatch (one line per bad frame), 2 bad input.
     """
-    from .io.verify import VerifyError, compare_runs, verify_dir
+    from ..io.verify import VerifyError, compare_runs, verify_dir
 
     if tolerance is not None and against is None:
         raise BadInput("--tolerance needs --against")
@@ -202,13 +181,13 @@ def verify(directory, against, tolerance):
         click.get_current_context().exit(1)
 
 
-@main.command()
+@click.command()
 @click.argument("directory", type=click.Path(path_type=Path))
 @click.option("--relative", is_flag=True,
               help="Bare file names (then run `sha256sum -c` inside the folder).")
 def checksum(directory, relative):
     """Print the manifest's `sha256  file` lines, the format `sha256sum -c` reads."""
-    from .io.verify import VerifyError, checksum_lines
+    from ..io.verify import VerifyError, checksum_lines
 
     try:
         lines = checksum_lines(directory, relative)
@@ -218,20 +197,20 @@ def checksum(directory, relative):
         click.echo(line)
 
 
-@main.command()
+@click.command()
 @click.argument("scene", type=click.Path(path_type=str))
 def validate(scene):
     """Check SCENE without simulating and print a summary of what it would run."""
-    from .job import check_capacity
-    from .scene import SceneError
-    from .summary import describe
+    from ..errors import SceneError
+    from ..job import check_capacity
+    from ..sim.summary import describe
 
-    sc = _load(scene)
+    sc = load_scene_arg(scene)
     try:
         layout, memory = check_capacity(sc)
     except SceneError as e:
         raise BadInput(str(e)) from None
-    from .summary import preflight
+    from ..sim.summary import preflight
 
     lines, warnings = describe(sc, layout, memory)
     for line in lines:
@@ -241,120 +220,6 @@ def validate(scene):
     refusal = preflight(sc, layout)[1]
     if refusal is not None:
         raise BadInput(f"pbf run would refuse this scene: {refusal}")
-
-
-@main.command("validate-physics")
-@click.argument("case", type=click.Choice(["dambreak", "tank"]))
-@click.option("--dim", type=click.Choice(["2", "3"]), default="2", show_default=True)
-@click.option("--resolution", "resolutions", type=click.IntRange(min=4, max=400), multiple=True,
-              help="Particles across the column width a (tank: across its depth); repeat it "
-                   "to show convergence [default: 20 and 40 in 2D, 12 in 3D; tank 20].")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="validation",
-              show_default=True, help="Folder for dambreak.csv and dambreak.png.")
-@click.option("--cfl", type=click.FloatRange(min=0.01, max=2.0), default=1.0, show_default=True,
-              help="Time step as a fraction of spacing / (2 sqrt(2 g a)), the front speed: "
-                   "the substeps' floor, and the solver's CFL bound (solver.cfl).")
-@click.option("--max-density-error", type=click.FloatRange(min=1e-6, max=0.5), default=1e-3,
-              show_default=True, help="Mean compression target of the solver.")
-@click.option("--wall-friction", type=click.FloatRange(min=0.0, max=1.0), default=None,
-              help="Skin-friction coefficient c_f of the walls ([solver.wall_friction]); "
-                   "default: free-slip walls.")
-@click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads.")
-def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_friction, threads):
-    """Run a physical validation case and compare with experiment.
-
-    dambreak: Martin & Moyce (1952), a column of width a and height 2a released in a tank; the
-    front Z = x/a against T = t sqrt(2g/a), with and without a release-time offset.
-
-    tank: a block 20 particles deep filling a tank's width settles for 1 s in the default
-    solver mode (no [solver] keys); its height must stay within 1 % and its interior mean
-    compression within 0.5 % (printed only, nothing written). --dim 3 for the 3D tank.
-    """
-    from .scene import DEFAULT_DENSITY_ERROR
-    from .validation import (DamBreakSetup, TankSetup, run_dambreak, run_tank, summary_lines,
-                             tank_lines, write_outputs)
-
-    dim = int(dim)
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {out}: is a file, expected a folder")
-    if case == "tank":
-        _start_backend("cpu", threads, False)
-        for n in resolutions or (20,):
-            # The option's default is the scene default: then the tank has no [solver] keys.
-            target = None if max_density_error == DEFAULT_DENSITY_ERROR else max_density_error
-            r = run_tank(TankSetup(dim=dim, resolution=n, max_density_error=target))
-            for line in tank_lines(r):
-                click.echo(line)
-        return
-    resolutions = resolutions or ((20, 40) if dim == 2 else (12,))
-    _start_backend("cpu", threads, False)
-    results = []
-    for n in resolutions:
-        setup = DamBreakSetup(dim=dim, resolution=n, cfl=cfl, max_density_error=max_density_error,
-                              wall_friction=wall_friction)
-        click.echo(f"simulating the {dim}D dam break at spacing a/{n} ...", err=True)
-        results.append(run_dambreak(setup))
-        for line in summary_lines(results[-1]):
-            click.echo(line)
-    for path in write_outputs(results, out, "dambreak" if dim == 2 else "dambreak_3d"):
-        click.echo(f"wrote {path}")
-
-
-@main.command()
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default="bench_out",
-              show_default=True,
-              help="Folder for headline.csv, scenes.csv, bench.csv and pareto.png.")
-@click.option("--scene", "scenes", multiple=True, type=click.Path(dir_okay=False),
-              help="Scene file or bundled scene name to time (repeatable) [default: "
-                   "dam_break_3d and paper_2d].")
-@click.option("--substeps", type=click.IntRange(min=1), default=100, show_default=True,
-              help="Substeps timed per scene, after a warm-up frame (100 = 0.2 s of "
-                   "dam_break_3d: its block falls 5 cm before it lands).")
-@click.option("--scenes/--no-scenes", "do_scenes", default=True, help="Time the scenes.")
-@click.option("--headline", default="dam_break_3d", show_default=True,
-              help="Scene of the headline row (wall s per simulated s in the default mode: "
-                   "0.1 % error target, CFL stepping); 'none' skips it.")
-@click.option("--headline-seconds", type=click.FloatRange(min=0.04), default=1.0,
-              show_default=True, help="Simulated seconds of the headline row.")
-@click.option("--sweep/--no-sweep", "do_sweep", default=True, help="Run the speed/error sweep.")
-@click.option("--dim", type=click.Choice(["2", "3"]), default="2", show_default=True,
-              help="Dimension of the sweep's dam break.")
-@click.option("--resolution", type=click.IntRange(min=4, max=400), default=16, show_default=True,
-              help="Particles across the sweep's column width a.")
-@click.option("--only", default=None,
-              help="Comma-separated labels or knobs of the sweep to run, e.g. baseline,cfl=0.4.")
-@click.option("--threads", type=click.IntRange(min=1), default=None, help="CPU threads.")
-@click.option("--arch", type=click.Choice(["cpu", "gpu"]), default="cpu", show_default=True)
-def bench(out, scenes, substeps, do_scenes, headline, headline_seconds, do_sweep, dim, resolution,
-          only, threads, arch):
-    """Speed against error: time the benchmark scenes and sweep the accuracy knobs."""
-    from .bench import DEFAULT_SCENES, run_bench, select_configs, sweep_configs
-    from .scene import SceneError
-
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {out}: is a file, expected a folder")
-    try:
-        configs = select_configs(sweep_configs(int(dim), resolution), only) if do_sweep else None
-    except ValueError as e:
-        raise BadInput(str(e)) from None
-    headline = None if headline == "none" else headline
-    for path in scenes + ((headline,) if headline else ()):
-        _load(path)  # bad scene files fail before Taichi starts
-    _start_backend(arch, threads, False)
-    try:
-        run_bench(out, list(scenes or DEFAULT_SCENES) if do_scenes else None, substeps, configs,
-                  click.echo, headline, headline_seconds)
-    except SceneError as e:
-        raise BadInput(str(e)) from None
-
-
-def _start_backend(arch: str, threads: int | None, verbose: bool) -> None:
-    from .backend import BackendError, init_taichi
-
-    try:
-        init_taichi(arch, threads, verbose)
-    except BackendError as e:
-        raise BadInput(str(e)) from None
 
 
 class _progress:
@@ -384,10 +249,3 @@ class _progress:
             self.bar = None
 
 
-from .bundled import scenes  # noqa: E402  (registered last: they import BadInput)
-from .look.commands import plot, preview, surface  # noqa: E402
-from .probe import probe  # noqa: E402 - commands in their own modules
-from .farm.commands import status, submit, sweep  # noqa: E402
-
-for _command in (scenes, preview, plot, surface, probe, submit, sweep, status):
-    main.add_command(_command)

@@ -11,8 +11,9 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-from .scene import (Block, Box, Obstacle, SceneError, Shape, _box, _number, _Table)
-
+from ..errors import SceneError
+from .schema import Block, Box, Obstacle, Shape
+from .table import _box, _number, _Table
 
 BLOCK_SHAPES = {2: ("box", "circle", "polygon"), 3: ("box", "sphere", "mesh")}  # or min/max
 _OBSTACLE_SHAPES = {2: ("box", "circle", "polygon"), 3: ("box", "sphere", "mesh")}
@@ -87,7 +88,7 @@ def _shape(t: _Table, src: str, dim: int, kinds: tuple[str, ...], translate: boo
 def _solid_bounds(shape: Shape, dim: int, src: str, key: str, fluid: bool = False,
                   translate=None):
     """(lo, hi, solid) of a shape in world space; mesh problems are SceneErrors on the key."""
-    from .geometry import build_solid
+    from ..geometry.solids import build_solid
 
     solid = build_solid(shape, dim, src, key, translate)
     if shape.kind == "mesh" and not solid.closed:  # open shells are not supported (yet)

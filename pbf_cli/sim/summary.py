@@ -8,10 +8,17 @@ from __future__ import annotations
 
 import math
 
-from .layout import Layout
-from .scene import Scene
-from .solver.model import (AUTO_CFL, AUTO_CFL_LARGE, TWO_LEVEL_FROM, build_model,
-                           estimated_compression, resolve_cfl, second_level_runs)
+from ..geometry.seeding import Layout
+from ..scene.schema import Scene
+from ..solver.model import (
+    AUTO_CFL,
+    AUTO_CFL_LARGE,
+    TWO_LEVEL_FROM,
+    build_model,
+    estimated_compression,
+    resolve_cfl,
+    second_level_runs,
+)
 
 COMPRESSION_WARNING = 0.03
 # A fixed-mode scene predicted to compress this much is refused: the boiling tank of issue 8
@@ -58,7 +65,7 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         f"memory:      about {memory / 2**20:.0f} MiB",
     ]
     if scene.obstacles:
-        from .geometry import describe_obstacles
+        from ..geometry.solids import describe_obstacles
 
         lines += describe_obstacles(scene, layout.spacing, model.h)
         lines.append(f"removed:     {layout.removed} lattice points inside obstacles (not seeded)")

@@ -17,11 +17,15 @@ import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..errors import SceneError
 from .mesh_query import mesh_distance, mesh_inside  # noqa: F401 - mesh_inside re-exported
-from .scene import SceneError, Shape
+
+if TYPE_CHECKING:  # annotations only: geometry sits below the scene package
+    from ..scene.schema import Shape
 
 SDF_CELL = 0.5  # grid cell of a signed distance field, in particle spacings
 

@@ -1,39 +1,26 @@
 """`pbf preview`, `pbf plot`, `pbf surface`: look at a run folder without Houdini.
 
-Thin click commands; the work is in preview.py, plot.py and surface.py. Only click is imported
-here at module level, so `pbf --help` stays fast; an optional extra that is missing is named in
+Thin click commands; the work is in look/ (preview.py, plot.py, surface.py). Only click is
+imported here at module level, so `pbf --help` stays fast; an optional extra that is missing is named in
 one line (exit 2).
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib
 import sys
 from pathlib import Path
 
 import click
 
-EXTRAS = {"plot": ("matplotlib", "PIL"), "surface": ("pysplashsurf",)}
-
-
-def require(extra: str, what: str) -> None:
-    """Exit 2 with one line naming the extra when one of its modules is missing."""
-    from ..cli import BadInput
-
-    for module in EXTRAS[extra]:
-        try:
-            importlib.import_module(module)
-        except ImportError:
-            raise BadInput(f"{what} needs the optional '{extra}' extra ({module} is not "
-                           f"installed): pip install 'pbf[{extra}]'") from None
+from ..errors import BadInput, RunFailed
+from ..look.outputs import require
 
 
 @contextlib.contextmanager
 def _look_errors():
     """LookError (bad input) -> exit 2 with its one line."""
-    from ..cli import BadInput
-    from .run_folder import LookError
+    from ..look.run_folder import LookError
 
     try:
         yield
@@ -95,14 +82,13 @@ every_option = click.option("--every", type=click.IntRange(min=1), default=1, sh
 def preview(directory, frames, every, color, view, size, out, sheet, gif, no_png):
     """Draw frames of the run in DIRECTORY as PNGs: particles as dots coloured by an attribute,
     the tank and the pusher, the simulated time. Needs the 'plot' extra."""
-    from ..cli import BadInput
 
     require("plot", "pbf preview")
     if no_png and not sheet and gif is None:
         raise BadInput("--no-png: nothing left to write; add --sheet or --gif")
     with _look_errors():
-        from .preview import parse_size, preview_frames
-        from .run_folder import Run
+        from ..look.preview import parse_size, preview_frames
+        from ..look.run_folder import Run
 
         wh = parse_size(size)
         run = Run.open(directory)
@@ -135,9 +121,9 @@ def plot(directory, out, size):
     max speed, kinetic energy, wall time) against simulated time. Needs the 'plot' extra."""
     require("plot", "pbf plot")
     with _look_errors():
-        from .plot import plot_run
-        from .preview import parse_size
-        from .run_folder import Run
+        from ..look.plot import plot_run
+        from ..look.preview import parse_size
+        from ..look.run_folder import Run
 
         wh = parse_size(size)
         run = Run.open(directory)
@@ -163,8 +149,8 @@ def surface(directory, frames, every, smoothing_length, cube_size, iso):
 
     require("surface", "pbf surface")
     with _look_errors():
-        from .run_folder import Run
-        from .surface import settings_of, surface_run
+        from ..look.run_folder import Run
+        from ..look.surface import settings_of, surface_run
 
         run = Run.open(directory)
         base = settings_of(run)
@@ -176,7 +162,6 @@ def surface(directory, frames, every, smoothing_length, cube_size, iso):
         try:
             done = surface_run(directory, frames, every, settings, progress)
         except OSError as e:
-            from ..cli import RunFailed
 
             raise RunFailed(f"{directory}: {e.strerror or e}") from None
         finally:
@@ -184,29 +169,3 @@ def surface(directory, frames, every, smoothing_length, cube_size, iso):
     seconds = sum(e["surface_seconds"] for e in done)
     click.echo(f"wrote {len(done)} surfaces to {run.directory} in {seconds:.2f} s "
                f"({seconds / max(len(done), 1):.2f} s per frame)")
-
-
-def frame_outputs(scene, out: Path, preview_every: int | None):
-    """What `pbf run` writes beside each frame (surfaces, previews), as one Job.after_write hook, or
-    None; a missing extra is refused here, before anything is simulated."""
-    hooks = []
-    if scene.output.surface is not None:
-        require("surface", f"{scene.source}: output.surface")
-        from .surface import RunSurfaces
-
-        hooks.append(RunSurfaces(out, scene.output.surface))
-    if preview_every:
-        require("plot", "pbf run --preview-every")
-        from .preview import RunPreviews
-
-        hooks.append(RunPreviews(out, preview_every))
-    if not hooks:
-        return None
-
-    def after_write(entry: dict, header: dict) -> dict:
-        extra: dict = {}
-        for hook in hooks:
-            extra.update(hook(entry, header))
-        return extra
-
-    return after_write

@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from .bundled import resolve_scene
+from ..scene.bundled import resolve_scene
 from .validation import RELEASE_OFFSET_T, DamBreakSetup, run_dambreak
 
 DEFAULT_SCENES = ("dam_break_3d", "paper_2d")  # bundled scene names (pbf scenes)
@@ -49,7 +49,7 @@ PREVIOUS_DEFAULT = {"relaxation": 1.0, "chebyshev_rho": None, "max_peak_error": 
 
 def headline_scene(path: str | Path, **overrides):
     """The scene with the headline settings (and `overrides`) in its solver; no guard: measure."""
-    from .scene import load_scene
+    from ..scene.parse import load_scene
 
     scene = load_scene(path)
     default = scene.solver.as_error_target(scene.dim, bool(scene.obstacles))
@@ -60,7 +60,7 @@ def bench_headline(path: str | Path, seconds: float = 1.0,
                    echo: Callable[[str], None] | None = None, **overrides) -> dict:
     """Wall time per simulated second from 0 to `seconds`, leaving out the first frame (it
     compiles the kernels), with what the error target and CFL stepping used."""
-    from .runner import Simulation
+    from ..sim.runner import Simulation
 
     scene = headline_scene(path, **overrides)
     sim = Simulation(scene)
@@ -108,8 +108,8 @@ def bench_scene(path: str | Path, substeps: int = 20) -> dict:
     """Time `substeps` substeps (whole frames, at least one) of a scene after a warm-up frame."""
     import taichi as ti
 
-    from .runner import Simulation
-    from .scene import load_scene
+    from ..scene.parse import load_scene
+    from ..sim.runner import Simulation
 
     scene = load_scene(path)
     sim = Simulation(scene)
@@ -293,7 +293,7 @@ def run_bench(out: Path, scenes: list[str] | None, substeps: int, configs: list[
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
     if headline:
-        from .scene import Solver
+        from ..scene.schema import Solver
 
         echo(f"headline: {headline} from 0 to {headline_seconds:g} s in the default error-target "
              f"mode ({Solver().mode()}), >= 4 substeps per frame; then the previous default")

@@ -20,7 +20,8 @@ from typing import Callable
 
 import numpy as np
 
-from .scene import Scene, parse_scene
+from ..scene.parse import parse_scene
+from ..scene.schema import Scene
 
 # --------------------------------------------------------------------------- the experiment
 
@@ -203,7 +204,7 @@ def front_errors(T: np.ndarray, Z: np.ndarray, offset: float = 0.0) -> np.ndarra
 def run_dambreak(s: DamBreakSetup, progress: Callable[[int, int, float, float], None] | None = None
                  ) -> DamBreakResult:
     """Simulate the setup (Taichi must be initialised). progress(frame, frames, T, Z) per frame."""
-    from .runner import Simulation
+    from ..sim.runner import Simulation
 
     scene = dambreak_scene(s)
     sim = Simulation(scene)
@@ -376,7 +377,7 @@ def surface_height(positions: np.ndarray, per_layer: int, spacing: float) -> flo
 
 
 def run_tank(s: TankSetup) -> TankResult:
-    from .runner import Simulation
+    from ..sim.runner import Simulation
 
     sim = Simulation(parse_scene(tank_toml(s), "<hydrostatic tank>"))
     frames: list[dict] = []

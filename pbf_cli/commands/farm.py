@@ -8,7 +8,8 @@ from pathlib import Path
 
 import click
 
-from ..cli import BadInput, _load
+from ..errors import BadInput
+from .common import load_scene_arg
 
 
 @click.command()
@@ -37,9 +38,9 @@ def submit(scenes, out_root, chunk, partition, time_limit, cpus, mem, dry_run, a
     chunk checkpoints on SIGTERM and resumes when it runs again. Exit 2 when a scene is bad or
     sbatch is missing or refuses a job (the jobs already submitted are cancelled).
     """
+    from ..farm.submit import SubmitError, default_pbf, plan_scene
+    from ..farm.submit import submit as do_submit
     from ..io.manifest import MANIFEST, Manifest
-    from .submit import SubmitError, default_pbf, plan_scene
-    from .submit import submit as do_submit
 
     if out_root.exists() and not out_root.is_dir():
         raise BadInput(f"--out-root {out_root}: is a file, expected a folder")
@@ -47,7 +48,7 @@ def submit(scenes, out_root, chunk, partition, time_limit, cpus, mem, dry_run, a
     pbf = shlex.split(pbf_cmd) if pbf_cmd else default_pbf()
     plans, seen = [], {}
     for path in scenes:
-        sc = _load(str(path))
+        sc = load_scene_arg(str(path))
         out = out_root / path.stem
         if out.resolve() in seen:
             raise BadInput(f"{path}: its output folder {out} is also {seen[out.resolve()]}'s; "
@@ -101,11 +102,11 @@ def sweep(base, sets, out_dir):
     line, ready for `pbf submit`. Every scene is checked like `pbf validate`; an unknown key or a
     value of the wrong type is refused (exit 2) and nothing is written.
     """
+    from ..errors import SceneError
+    from ..farm.sweep import SweepError, parse_set
+    from ..farm.sweep import sweep as do_sweep
     from ..io.ply import write_atomic
     from ..job import check_capacity
-    from ..scene import SceneError
-    from .sweep import SweepError, parse_set
-    from .sweep import sweep as do_sweep
 
     if out_dir.exists() and not out_dir.is_dir():
         raise BadInput(f"--out-dir {out_dir}: is a file, expected a folder")
@@ -137,7 +138,7 @@ def status(folders, table, as_json):
     Frames done of the total, the newest checkpoint, whether the manifest verifies, and for a
     submitted scene each chunk's outcome (done, not run, or its exit code and one-line error).
     """
-    from .status import folder_status, status_lines, table_lines
+    from ..farm.status import folder_status, status_lines, table_lines
 
     for f in folders:
         if not f.is_dir():

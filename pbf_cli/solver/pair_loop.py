@@ -1,0 +1,110 @@
+"""The one neighbour loop of every pass, `pair_sum`, and the pair maths it calls.
+
+The loop over a particle's list is branch-free and stores nothing, so LLVM vectorises it: slots
+past the count are masked by `live`, and W and grad W are recomputed in each pass rather than
+cached per pair (a store in the loop keeps it scalar: docs/decisions.md, "Pair caches").
+Exactly coincident pairs have no gradient direction; a scalar loop after the vector one adds
+them with a hashed antisymmetric direction.
+"""
+
+import taichi as ti
+
+from .grid import LANES
+from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
+
+
+@ti.data_oriented
+class PairLoop:
+    """Part of PBFSolver: its neighbour grid, kernel and particle ids are read from self."""
+
+    @ti.func
+    def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
+                 ties: ti.template()):
+        """acc + sum over i's neighbours of term(i, j, live, W_ij, grad W_ij, tie): the one pair
+        loop of every pass. The loop over the list is branch-free and stores nothing, so LLVM
+        vectorises it (8 lanes; slots past the count are masked by `live`, grad W is zero
+        there and for coincident pairs). Coincident pairs have no gradient direction; they
+        are rare and, when `ties`, a scalar loop afterwards adds them with a hashed
+        antisymmetric direction (term called with tie=True)."""
+        xi = x[i]
+        count = self.grid.neighbour_count[i]
+        n_ties = 0
+        for k in range(self.padded(count)):
+            j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+            acc += term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+            if ti.static(ties):
+                n_ties += self.live_tie(r_sq, live)
+        if ti.static(ties):
+            if n_ties > 0:
+                for k in range(count):
+                    j, _, _, r_sq, w, _ = self.pair_at(nbrs, x, i, k, count, xi)
+                    if self.is_tie(r_sq):
+                        acc += term(i, j, True, w, self.tie_gradient_of(i, j), True)
+        return acc
+
+    @ti.func
+    def pair_terms(self, r_sq):
+        """(W, f) with grad W = f r for one pair: the hot loop's single square root."""
+        w, f = 0.0, 0.0
+        if ti.static(self.use_cubic):
+            w, f = cubic_pair(r_sq, self.h, self.cubic_norm)
+        else:
+            w, f = poly6_spiky_pair(r_sq, self.h, self.poly6_norm, self.spiky_norm)
+        return w, f
+
+    @ti.func
+    def neighbour_slot(self, nbrs: ti.template(), i, k, count):
+        """Slot k of i's list, read in whole vectors: past the count it stands for i itself,
+        and `live` is False so that the caller masks it out."""
+        capacity = ti.static(nbrs.shape[0] // self.n)
+        live = k < count
+        return ti.select(live, nbrs[i * capacity + k], i), live
+
+    @ti.func
+    def pair_at(self, nbrs: ti.template(), x: ti.template(), i, k, count, xi):
+        """Slot k of i's list as the vector loops use it: (j, live, r = xi - x_j, |r|^2, W, f)
+        with grad W = f r."""
+        j, live = self.neighbour_slot(nbrs, i, k, count)
+        r = xi - x[j]
+        r_sq = r.norm_sqr()
+        w, f = self.pair_terms(r_sq)
+        return j, live, r, r_sq, w, f
+
+    @ti.func
+    def padded(self, count):
+        return (count + LANES - 1) // LANES * LANES
+
+    @ti.func
+    def is_tie(self, r_sq):
+        """Exactly (or all but) coincident: grad W has no direction there."""
+        return r_sq < (1e-6 * self.h) ** 2
+
+    @ti.func
+    def live_gradient(self, r, r_sq, f, live):
+        """grad W = f r on a live slot of a non-coincident pair, else zero (the vector loops;
+        coincident pairs are added by a scalar loop after them)."""
+        return ti.select(live, ti.select(self.is_tie(r_sq), 0.0, f), 0.0) * r
+
+    @ti.func
+    def live_tie(self, r_sq, live):
+        return ti.select(live, ti.select(self.is_tie(r_sq), 1, 0), 0)
+
+    @ti.func
+    def tie_gradient_of(self, i, j):
+        return -self.tie_gradient * self.tie_direction(i, j)
+
+    @ti.func
+    def tie_direction(self, i, j):
+        """A unit vector, antisymmetric in (i, j), for exactly coincident particles."""
+        lo, hi = ti.min(self.ids[i], self.ids[j]), ti.max(self.ids[i], self.ids[j])
+        d = ti.Vector.zero(ti.f32, self.dim)
+        for a in ti.static(range(self.dim)):
+            d[a] = hash_unit(ti.u32(self.seed), ti.u32(lo), ti.u32(hi), ti.u32(a)) - 0.5
+        d = d / ti.max(d.norm(), 1e-6)
+        if self.ids[i] > self.ids[j]:
+            d = -d
+        return d
+
+    @ti.func
+    def density_term(self, i, j, live, w, g, tie: ti.template()):
+        return ti.select(live, self.rest_volume * w, 0.0)
