@@ -20,6 +20,7 @@ from pbf_cli.commands import main
 from pbf_cli.geometry.seeding import plan_layout, seed_positions
 from pbf_cli.scene.parse import load_scene
 
+from batch_helpers import pbf, write_scene
 from tiny_scenes import TINY_2D, TINY_3D, to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -205,3 +206,16 @@ def test_sparse_scene_in_a_100m_domain_runs_in_modest_memory(tmp_path):
     peak_kib = int(lines[0])
     assert peak_kib < 1024 * 1024, f"peak RSS {peak_kib / 1024:.0f} MiB"
     assert _listing(out) == ["frame_0000.ply", "frame_0001.ply", "manifest.json"]
+
+
+def test_a_thread_count_past_the_cpus_is_clamped_with_one_warning(tmp_path):
+    """Taichi would try to start every thread asked for (--threads 100000000 hung it)."""
+    from pbf_cli.sim.backend import usable_threads
+
+    n, message = usable_threads(100_000_000)
+    assert 1 <= n < 100_000_000 and message.startswith("--threads 100000000:")
+    assert usable_threads(1) == (1, None)
+    r = pbf("run", write_scene(tmp_path / "s.toml", TINY_2D, **{"scene.frames": 1}),
+            "--out", tmp_path / "out", "--threads", "100000000")
+    assert r.exit_code == 0, r.stderr
+    assert r.stderr.count(f"warning: --threads 100000000: this machine runs {n} at once") == 1

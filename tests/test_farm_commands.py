@@ -1,9 +1,10 @@
-"""`pbf sweep` and `pbf submit --dry-run` / missing sbatch (issue 11); no Slurm or Taichi needed."""
+"""`pbf sweep`, `pbf submit --dry-run` / missing sbatch (issue 11) and `pbf status`; no Slurm
+needed."""
 
 from __future__ import annotations
 
 import itertools
-
+import json
 import tomllib
 
 from pbf_cli.farm.submit import split_frames
@@ -91,4 +92,20 @@ def test_status_of_a_plain_run_folder_and_bad_folders(tmp_path):
     assert r.exit_code == 2 and "no such output folder" in r.stderr
     (tmp_path / "empty").mkdir()
     r = pbf("status", tmp_path / "empty")
-    assert r.exit_code == 0 and "not started, frames 0/?" in r.stdout
+    assert r.exit_code == 3 and "not started, frames 0/?" in r.stdout  # 3: frames missing
+
+
+def test_status_exit_code_says_done_failed_or_incomplete(tmp_path):
+    """0 all done, 1 a failure (here a frame that no longer matches its checksum), 3 frames
+    missing with no failure (a folder not started): what a farm script branches on."""
+    scene = write_scene(tmp_path / "s.toml", TINY_2D, **{"scene.frames": 2})
+    assert pbf("run", scene, "--out", tmp_path / "done", "--quiet").exit_code == 0
+    r = pbf("status", tmp_path / "done")
+    assert r.exit_code == 0 and "done, frames 3/3" in r.stdout
+    (tmp_path / "empty").mkdir()
+    assert pbf("status", tmp_path / "done", tmp_path / "empty").exit_code == 3
+    frame = tmp_path / "done" / "frame_0001.ply"
+    data = frame.read_bytes()
+    frame.write_bytes(data[:-1] + bytes([data[-1] ^ 0xFF]))
+    r = pbf("status", tmp_path / "done", tmp_path / "empty", "--json")
+    assert r.exit_code == 1 and json.loads(r.stdout)[0]["verifies"] is False

@@ -113,7 +113,7 @@ def test_failing_chunk_stops_the_chunks_after_it(tmp_path, slurm_env):
     assert states[ids[0]] == "FAILED" and {states[i] for i in ids[1:]} == {"CANCELLED"}, states
     assert "DependencyNeverSatisfied" in slurm_env.job(ids[1])["Reason"]
     r = pbf("status", tmp_path / "farm" / "blow")
-    assert r.exit_code == 0
+    assert r.exit_code == 1  # a chunk failed: a farm script can branch on it
     lines = r.stdout.splitlines()
     assert lines[0].startswith(f"{tmp_path / 'farm' / 'blow'}: failed, frames 1/7")
     assert f"chunk 1: frames 0..2 (Slurm job {ids[0]}): exit 1: frame 1: the simulation " \

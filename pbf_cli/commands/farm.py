@@ -137,8 +137,13 @@ def status(folders, table, as_json):
 
     Frames done of the total, the newest checkpoint, whether the manifest verifies, and for a
     submitted scene each chunk's outcome (done, not run, or its exit code and one-line error).
+
+    Exit codes, for a farm script to branch on: 0 every folder is done (all frames, verified);
+    1 a folder failed (a chunk or job exited with an error, or a frame does not match its
+    checksum); 3 none failed but frames are missing (not started, running, or stopped);
+    2 bad input.
     """
-    from ..farm.status import folder_status, status_lines, table_lines
+    from ..farm.status import exit_code, folder_status, status_lines, table_lines
 
     for f in folders:
         if not f.is_dir():
@@ -148,11 +153,13 @@ def status(folders, table, as_json):
         click.echo(json.dumps([{**{k: v for k, v in vars(s).items() if k != "folder"},
                                 "folder": str(s.folder), "state": s.state} for s in statuses],
                               indent=1))
-        return
-    if table:
+    elif table:
         for line in table_lines(statuses):
             click.echo(line)
-        return
-    for s in statuses:
-        for line in status_lines(s):
-            click.echo(line)
+    else:
+        for s in statuses:
+            for line in status_lines(s):
+                click.echo(line)
+    code = exit_code(statuses)
+    if code:
+        click.get_current_context().exit(code)

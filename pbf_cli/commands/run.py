@@ -107,7 +107,8 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
         for w in warnings:  # first on stderr, once the job is sure to run
             if emit is not None:
                 emit({"event": "warning", "message": w})
-        start_backend(arch, threads, verbose)
+        start_backend(arch, threads, verbose, warn=lambda m: emit and emit(
+            {"event": "warning", "message": m}))
 
         from ..sim.runner import SimulationError
 

@@ -115,6 +115,19 @@ def folder_status(folder: Path) -> FolderStatus:
     return st
 
 
+EXIT_FAILED, EXIT_INCOMPLETE = 1, 3
+
+
+def exit_code(statuses: list[FolderStatus]) -> int:
+    """`pbf status`'s exit code: 0 all done, EXIT_FAILED if any folder failed (a chunk or job
+    error, or frames that do not verify), else EXIT_INCOMPLETE if any has frames missing."""
+    if any(s.error or (s.frames_done and not s.verifies) for s in statuses):
+        return EXIT_FAILED
+    if any(s.state != "done" for s in statuses):
+        return EXIT_INCOMPLETE
+    return 0
+
+
 def status_lines(st: FolderStatus) -> list[str]:
     total = "?" if st.frames_total is None else st.frames_total
     ck = "none" if st.checkpoint is None else f"frame {st.checkpoint}"

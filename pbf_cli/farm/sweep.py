@@ -13,11 +13,10 @@ import itertools
 import json
 import math
 import re
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from ..errors import SceneError
 from ..scene.parse import parse_scene

@@ -99,6 +99,19 @@ def vulkan_devices() -> list[tuple[str, int]] | None:
     return found
 
 
+def usable_threads(requested: int) -> tuple[int, str | None]:
+    """(threads to start, a warning or None): at most the CPUs this process may run on. Taichi
+    tries to start every thread it is asked for (100,000,000 hung it), and frames are the same
+    on any count, so more than the CPUs only costs."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        cpus = os.cpu_count() or 1
+    if requested <= cpus:
+        return requested, None
+    return cpus, f"--threads {requested}: this machine runs {cpus} at once; using {cpus}"
+
+
 def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False) -> str:
     """Initialise Taichi; returns the backend's name. Its banner goes to stderr only if verbose."""
     if not verbose:
