@@ -7,10 +7,8 @@ half-written output.
 from __future__ import annotations
 
 import contextlib
-import os
 import platform
 import re
-import shutil
 import signal
 import socket
 import threading
@@ -20,22 +18,21 @@ from pathlib import Path
 from typing import Callable
 
 from . import __version__
-from .errors import SceneError
-from .geometry.seeding import MAX_PARTICLES, Layout, plan_layout
-from .io.checkpoint import CHECKPOINT_DIR, Checkpoint, find_checkpoint, save_checkpoint
+from .geometry.seeding import Layout
+from .io.checkpoint import Checkpoint, find_checkpoint, save_checkpoint
 from .io.lock import LockHeld, OutputLock
-from .io.manifest import JOURNAL, MANIFEST, Manifest
+from .io.manifest import MANIFEST, Manifest
+from .io.output_folder import (
+    FRAME_FILE,
+    OutputError,
+    OutputUnwritable,
+    clear_output,
+    prepare_output,
+    remove_temporaries,
+    scene_mismatch,
+)
 from .io.ply import PlyExporter, frame_name
 from .scene.schema import MAX_FRAMES, Scene
-from .solver.model import estimate_memory
-
-
-class OutputError(ValueError):
-    """The output folder cannot be used as asked (bad input: exit code 2)."""
-
-
-class OutputUnwritable(OutputError):
-    """The output folder cannot be written (a runtime failure, exit code 1, not bad input)."""
 
 
 class WriteFailed(OSError):
@@ -56,112 +53,6 @@ class JobInterrupted(RuntimeError):
                      else "no checkpoint (output.checkpoint_every = 0)")
             msg = f"interrupted by {name} after frame {frame}; {where}"
         super().__init__(f"{msg}; continue with the same command and --resume")
-
-
-def machine_memory(cgroup_root: Path = Path("/sys/fs/cgroup"),
-                   proc_cgroup: Path = Path("/proc/self/cgroup")) -> int:
-    """The memory this process may use: the machine's, or less where a cgroup limits it (Slurm's
-    --mem, Docker's --memory), read from cgroup v2 memory.max or v1 memory.limit_in_bytes of
-    this process's cgroup and every cgroup above it."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        total = 8 * 2**30
-    limit = cgroup_memory_limit(cgroup_root, proc_cgroup)
-    return min(total, limit) if limit else total
-
-
-def cgroup_memory_limit(cgroup_root: Path, proc_cgroup: Path) -> int | None:
-    """The tightest memory limit on this process's cgroups [bytes], None if there is none."""
-    try:
-        lines = Path(proc_cgroup).read_text().splitlines()
-    except OSError:
-        lines = []
-    places = []  # (folder, limit file name)
-    for line in lines:
-        parts = line.split(":", 2)
-        if len(parts) != 3:
-            continue
-        rel = parts[2].strip().lstrip("/")
-        if parts[0] == "0" and parts[1] == "":
-            places.append((Path(cgroup_root) / rel, "memory.max"))
-        elif "memory" in parts[1].split(","):
-            places.append((Path(cgroup_root) / "memory" / rel, "memory.limit_in_bytes"))
-    if not places:  # no /proc: the root of a namespaced cgroup view, as in a container
-        places = [(Path(cgroup_root), "memory.max"),
-                  (Path(cgroup_root) / "memory", "memory.limit_in_bytes")]
-    limits = []
-    for folder, name in places:
-        for d in (folder, *folder.parents):
-            if d == Path(cgroup_root).parent:
-                break
-            try:
-                text = (d / name).read_text().strip()
-            except OSError:
-                continue
-            if text.isdigit() and int(text) < 2**60:  # "max", or v1's "unlimited" 2^63 - page
-                limits.append(int(text))
-    return min(limits) if limits else None
-
-
-def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, int]:
-    """Plans the layout and refuses a scene that would not fit this machine's memory."""
-    key = "fluid.spacing" if scene.fluid.spacing is not None else "fluid.particles"
-    if scene.fluid.spacing is not None:
-        # Count before building the lattice: a tiny spacing must not exhaust memory to find out.
-        approx = sum(_lattice_estimate(b.size, scene.fluid.spacing) for b in scene.fluid.blocks)
-        if approx > MAX_PARTICLES:
-            raise SceneError(scene.source, key, f"about {approx:.3g} particles would need more "
-                             f"memory than this machine has; use a larger spacing")
-    layout = layout or plan_layout(scene)
-    if layout.particles < 1:
-        raise SceneError(scene.source, key, "the blocks hold no particle at this spacing; "
-                                            "use a smaller spacing or larger blocks")
-    need = estimate_memory(scene.dim, layout.particles, layout.spacing, scene.solver.kernel_ratio,
-                           scene.domain.size, scene.solver.vorticity is not None)
-    if scene.obstacles:
-        from .geometry.solids import obstacle_memory
-
-        need += obstacle_memory(scene, layout.spacing, scene.solver.kernel_ratio * layout.spacing)
-    have = machine_memory()
-    if need > 0.8 * have:
-        raise SceneError(scene.source, key, f"{layout.particles} particles need about "
-                         f"{need / 2**30:.1f} GiB, more than this machine's "
-                         f"{have / 2**30:.1f} GiB (or its memory limit) allows")
-    return layout, need
-
-
-def _lattice_estimate(size, spacing) -> float:
-    n = 1.0
-    for s in size:
-        n *= max(s / spacing, 0.0)
-    return n
-
-
-def prepare_output(out: Path, overwrite: bool, resume: bool = False) -> None:
-    """Refuse a file, or a folder holding frames, unless --overwrite (or --resume, which
-    continues them); never creates anything."""
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"--out {out}: is a file, expected a folder")
-    if out.is_dir():
-        held = sorted(p.name for p in out.iterdir() if _is_ours(p.name))
-        if held and not (overwrite or resume):
-            raise OutputError(f"--out {out}: already holds {held[0]} (and {len(held) - 1} more "
-                              f"outputs); pass --overwrite to replace them or --resume to "
-                              f"continue them")
-        if not os.access(out, os.W_OK):
-            raise OutputUnwritable(f"--out {out}: folder is not writable")
-
-
-def _is_ours(name: str) -> bool:
-    return (name.endswith(".ply") and name.startswith(("frame_", "surface_"))) \
-        or name in (MANIFEST, JOURNAL, "checkpoint", "preview", "obstacles")
-
-
-def clear_output(out: Path) -> None:
-    for p in out.iterdir():
-        if _is_ours(p.name):
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 @dataclass
@@ -307,10 +198,10 @@ class Job:
                 raise OutputError(f"--out {self.out}: {MANIFEST} is unreadable ({e}); cannot "
                                   f"resume, pass --overwrite to start again") from None
             if previous.get("scene_sha256") != digest:
-                raise OutputError(_mismatch(self.out, str(previous.get("scene_sha256")), digest))
+                raise OutputError(scene_mismatch(self.out, str(previous.get("scene_sha256")), digest))
         else:
             entries = []
-            if any(_FRAME.match(p.name) for p in self.out.iterdir()):
+            if any(FRAME_FILE.match(p.name) for p in self.out.iterdir()):
                 raise OutputError(f"--out {self.out}: holds frames but no {MANIFEST}; cannot "
                                   f"resume, pass --overwrite to start again")
         kept = [e for e in entries if (self.out / e["file"]).is_file()]
@@ -321,7 +212,7 @@ class Job:
         warn = (lambda msg: self.on_event({"event": "warning", "message": msg}))
         ckpt, foreign = find_checkpoint(self.out, digest, at_most=gap, warn=warn)
         if ckpt is None and foreign and previous is None:
-            raise OutputError(_mismatch(self.out, foreign[0], digest))
+            raise OutputError(scene_mismatch(self.out, foreign[0], digest))
         if ckpt is not None and ckpt.state["positions"].shape[0] != self.layout.particles:
             raise OutputError(f"--out {self.out}: checkpoint {ckpt.path.name} holds "
                               f"{ckpt.state['positions'].shape[0]} particles, the scene "
@@ -347,7 +238,7 @@ class Job:
                 sim.restore(plan.start.state)
             if plan.clear:
                 clear_output(out)
-            _remove_temporaries(out)
+            remove_temporaries(out)
             obstacles = self._write_obstacles()
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
@@ -520,25 +411,6 @@ class Job:
             manifest.write()
         except OSError as e:
             raise WriteFailed(e.errno, f"cannot write {MANIFEST}: {e.strerror or e}") from None
-
-
-_FRAME = re.compile(r"^frame_\d+\.ply$")
-_TEMPORARY = re.compile(r"^\..+\.tmp\d+$")
-
-
-def _mismatch(out: Path, found: str, wanted: str) -> str:
-    return (f"--out {out}: holds a run of a different scene (scene hash {found[:12]}, this scene "
-            f"{wanted[:12]}: a key that changes the physics or the output differs); --resume "
-            f"will not mix them: use another --out, or --overwrite to start again")
-
-
-def _remove_temporaries(out: Path) -> None:
-    """Temporary files of writers killed mid-write (we hold the lock: none is live)."""
-    for d in (out, out / CHECKPOINT_DIR):
-        if d.is_dir():
-            for p in d.iterdir():
-                if _TEMPORARY.match(p.name) and p.is_file():
-                    p.unlink(missing_ok=True)
 
 
 def _backend_name() -> str:

@@ -235,7 +235,7 @@ def _fake_cgroup(tmp_path, v2=None, v1=None, parent_v2=None):
 
 
 def test_memory_check_uses_the_cgroup_limit(tmp_path):
-    from pbf_cli.job import machine_memory
+    from pbf_cli.sim.capacity import machine_memory
 
     physical = machine_memory(tmp_path / "none", tmp_path / "none")
     assert physical > 2**30
@@ -252,17 +252,17 @@ def test_memory_check_uses_the_cgroup_limit(tmp_path):
 
 
 def test_capacity_check_refuses_a_scene_over_the_cgroup_limit(tmp_path, monkeypatch, scene_file):
-    from pbf_cli import job
     from pbf_cli.errors import SceneError
     from pbf_cli.scene.parse import load_scene
+    from pbf_cli.sim import capacity
 
     sc = load_scene(scene_file)
-    _, need = job.check_capacity(sc)
+    _, need = capacity.check_capacity(sc)
     root, proc = _fake_cgroup(tmp_path, v2=int(need))  # less than need / 0.8
-    real = job.machine_memory
-    monkeypatch.setattr(job, "machine_memory", lambda: real(root, proc))
+    real = capacity.machine_memory
+    monkeypatch.setattr(capacity, "machine_memory", lambda: real(root, proc))
     with pytest.raises(SceneError, match="or its memory limit"):
-        job.check_capacity(sc)
+        capacity.check_capacity(sc)
 
 
 # --------------------------------------------------------------------------- JSON log on failure

@@ -261,7 +261,7 @@ def test_blender_imports_a_points_frame_and_a_surface_frame(run3d):
 def test_surfaces_and_previews_count_as_a_runs_outputs(tmp_path, write_scene):
     """A folder holding a run's surfaces or previews is refused without --overwrite (before
     Taichi starts), and a fresh run's clean-up removes them with the frames."""
-    from pbf_cli.job import clear_output
+    from pbf_cli.io.output_folder import clear_output
 
     out = tmp_path / "out"
     (out / "preview").mkdir(parents=True)

@@ -106,7 +106,7 @@ def sweep(base, sets, out_dir):
     from ..farm.sweep import SweepError, parse_set
     from ..farm.sweep import sweep as do_sweep
     from ..io.ply import write_atomic
-    from ..job import check_capacity
+    from ..sim.capacity import check_capacity
 
     if out_dir.exists() and not out_dir.is_dir():
         raise BadInput(f"--out-dir {out_dir}: is a file, expected a folder")

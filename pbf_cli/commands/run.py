@@ -69,14 +69,9 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
          preview_every=None):
     from ..errors import SceneError
     from ..io.joblog import text_event
-    from ..job import (
-        Job,
-        JobInterrupted,
-        OutputError,
-        OutputUnwritable,
-        check_capacity,
-        frame_range,
-    )
+    from ..io.output_folder import OutputError, OutputUnwritable
+    from ..job import Job, JobInterrupted, frame_range
+    from ..sim.capacity import check_capacity
 
     sc = load_scene_arg(scene)
     first = 0
@@ -203,7 +198,7 @@ def checksum(directory, relative):
 def validate(scene):
     """Check SCENE without simulating and print a summary of what it would run."""
     from ..errors import SceneError
-    from ..job import check_capacity
+    from ..sim.capacity import check_capacity
     from ..sim.summary import describe
 
     sc = load_scene_arg(scene)
