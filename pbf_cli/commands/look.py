@@ -1,8 +1,8 @@
 """`pbf preview`, `pbf plot`, `pbf surface`: look at a run folder without Houdini.
 
 Thin click commands; the work is in look/ (preview.py, plot.py, surface.py). Only click is
-imported here at module level, so `pbf --help` stays fast; an optional extra that is missing is named in
-one line (exit 2).
+imported here at module level, so `pbf --help` stays fast; an optional extra that is missing
+is named in one line (exit 2).
 """
 
 from __future__ import annotations

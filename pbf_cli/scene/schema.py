@@ -135,12 +135,13 @@ class WallFriction:
 
 
 # The default contract: a scene that sets none of solver.iterations, max_density_error and cfl is
-# simulated to this mean compression, with substeps chosen by this CFL number (README, "Modes").
+# simulated to this mean compression, with substeps chosen by this CFL number (README, "Accurate
+# or loudly stopped").
 DEFAULT_DENSITY_ERROR = 0.001
 # "auto": 2 where the coarse correction's second level runs, else 1 (solver/model.py resolve_cfl)
 DEFAULT_CFL = "auto"
-# How the error target converges, unless the scene says otherwise (issue 12, README "Speed at
-# equal error"): a smaller epsilon with Chebyshev acceleration of the Jacobi loop, and a bound on
+# How the error target converges, unless the scene says otherwise (docs/decisions.md, "Faster
+# convergence"): a smaller epsilon with Chebyshev acceleration of the Jacobi loop, and a bound on
 # the most compressed particle so that the faster loop cannot trade the peak for the mean. Fixed
 # mode keeps plain Jacobi at relaxation 1.0 (its iteration count is not checked by anything).
 DEFAULT_PEAK_ERROR = 0.012
@@ -157,7 +158,7 @@ def coarse_by_default(dim: int, has_obstacles: bool) -> bool:
     in 3D without obstacles. Not with obstacles: cells of 2h do not resolve them
     (solver/coarse.py). Not in 2D: there it made a resting tank breathe (mean speed after
     1 s 0.041 against 0.014 m/s, iterations per substep up a fifth), for 7-10 % on the 2D
-    dam breaks and a cost on small ones (README, "Speed at equal error")."""
+    dam breaks and a cost on small ones (docs/decisions.md, "Coarse correction")."""
     return dim == 3 and not has_obstacles
 
 

@@ -3,8 +3,8 @@
 A run is accurate or loudly stopped. In error-target mode a frame that misses its target is redone
 with more substeps (runner.py); in every mode, a frame whose measured state leaves these bounds
 stops the run (exit 1) before the frame is written. The bounds were chosen from measurements
-(README, "The stability guard"): every bundled scene and validation case stays far inside them,
-and a boiling tank (fixed 4 substeps x 4 iterations, 20 layers deep) leaves them within a few
+(docs/solver.md, "The stability guard"; margins in docs/validation.md): every bundled scene and
+validation case stays far inside them, and a boiling tank (fixed 4 substeps x 4 iterations, 20 layers deep) leaves them within a few
 frames. No Taichi here: the guard reads the per-frame metrics (metrics.py) in NumPy.
 """
 
@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-# Measured on healthy runs (README): mean compression <= 0.3 %, max <= 8 %, CFL <= 0.75, energy
-# gain <= 0.01 of the energy scale. The boiling tank: max compression 80-100 %, CFL 3-10.
+# Measured on healthy runs (docs/validation.md, "Guard margins"): mean compression <= 0.3 %,
+# max <= 8 %, CFL <= 0.75, energy gain <= 0.01 of the energy scale. The boiling tank: max compression 80-100 %, CFL 3-10.
 MAX_MEAN_COMPRESSION = 0.05
 MAX_MAX_COMPRESSION = 0.5
 MAX_CFL = 2.5

@@ -21,8 +21,8 @@ from ..solver.model import Model, build_model, resolve_cfl, second_level_runs
 from . import metrics
 from .guard import Bounds, Energy, violation
 
-# The error-target mode's substep controller (README, "Modes"). The iterations a target needs
-# fall steeply with dt, and a substep's fixed cost (neighbour search, prediction) is worth a few
+# The error-target mode's substep controller (docs/solver.md, "Substeps and the CFL number").
+# The iterations a target needs fall steeply with dt, and a substep's fixed cost (neighbour search, prediction) is worth a few
 # iterations, so a frame that needed many iterations per substep makes the next one take twice
 # the substeps, and one that needed very few lets it take half; the band is wide enough that
 # halving dt never lands right back above it.
