@@ -16,7 +16,6 @@ variants simulate the same thing).
 from __future__ import annotations
 
 import argparse
-import importlib
 import shutil
 import sys
 import tempfile
@@ -24,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from variants import layout_module
 
 
 def main() -> None:
@@ -42,9 +42,9 @@ def main() -> None:
     sims = []
     for k in range(len(args.checkouts)):
         if k == 0:
-            importlib.import_module(f"pbf_variant{k}.backend").init_taichi("cpu", None)
-        runner = importlib.import_module(f"pbf_variant{k}.runner")
-        scene = importlib.import_module(f"pbf_variant{k}.scene").load_scene(args.scene)
+            layout_module(f"pbf_variant{k}", "sim.backend", "backend").init_taichi("cpu", None)
+        runner = layout_module(f"pbf_variant{k}", "sim.runner", "runner")
+        scene = layout_module(f"pbf_variant{k}", "scene.parse", "scene").load_scene(args.scene)
         sim = runner.Simulation(scene)
         for _ in range(args.warmup):
             sim.advance_frame(1.0)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
 import inspect
 import shutil
 import statistics
@@ -37,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from variants import layout_module
 
 HEADLINE = {"max_density_error": 0.001, "max_substeps": 256}
 SHOWN = ("cfl", "relaxation", "chebyshev_rho", "max_peak_error", "min_iterations",
@@ -58,8 +58,8 @@ class Variant:
     def __init__(self, k: int, checkout: Path, overrides: dict, scene_path: str, min_substeps: int):
         self.label = f"{checkout}" + (":" + ",".join(f"{a}={b}" for a, b in overrides.items())
                                       if overrides else "")
-        self.runner = importlib.import_module(f"pbf_variant{k}.runner")
-        scene = importlib.import_module(f"pbf_variant{k}.scene").load_scene(scene_path)
+        self.runner = layout_module(f"pbf_variant{k}", "sim.runner", "runner")
+        scene = layout_module(f"pbf_variant{k}", "scene.parse", "scene").load_scene(scene_path)
         headline = dict(HEADLINE)
         if scene.solver.cfl is None:
             headline["cfl"] = CFL_WHERE_NONE
@@ -133,7 +133,7 @@ def main() -> None:
     for k, (checkout, _) in enumerate(parsed):
         shutil.copytree(checkout / "pbf_cli", staging / f"pbf_variant{k}")
     sys.path.insert(0, str(staging))
-    importlib.import_module("pbf_variant0.backend").init_taichi("cpu", None)
+    layout_module("pbf_variant0", "sim.backend", "backend").init_taichi("cpu", None)
     variants = [Variant(k, c, o, str(stripped), args.min_substeps) for k, (c, o) in enumerate(parsed)]
     frames = int(round(args.seconds * variants[0].scene.scene.fps))
     for repeat in range(args.repeat):
