@@ -21,6 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from pbf_cli.measure import tank  # noqa: E402
 from pbf_cli.measure import validation as v  # noqa: E402
 from pbf_cli.scene.parse import load_scene, parse_scene  # noqa: E402
 from pbf_cli.sim.backend import init_taichi  # noqa: E402
@@ -75,11 +76,11 @@ def cases(frames: int):
             yield f"{path.stem}, 60,000 particles, 4 substeps at least", big
     yield "dambreak 2D a/20", v.dambreak_scene(v.DamBreakSetup(dim=2, resolution=20))
     for dim in (2, 3):
-        setup = v.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
-        yield f"tank {dim}D", parse_scene(v.tank_toml(setup), f"tank {dim}D")
+        setup = tank.TankSetup(dim=dim, resolution=20 if dim == 2 else 12)
+        yield f"tank {dim}D", parse_scene(tank.tank_toml(setup), f"tank {dim}D")
     # past the coarse correction's TWO_LEVEL_FROM (solver/model.py): 54,000 particles
-    setup = v.TankSetup(dim=3, resolution=30)
-    yield "tank 3D, 30 deep", parse_scene(v.tank_toml(setup), "tank 3D, 30 deep")
+    setup = tank.TankSetup(dim=3, resolution=30)
+    yield "tank 3D, 30 deep", parse_scene(tank.tank_toml(setup), "tank 3D, 30 deep")
     yield "boiling tank (fixed 4 x 4)", parse_scene(BOILING, "boiling")
 
 

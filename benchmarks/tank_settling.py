@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/tank_settling.py [CHECKOUT] [--resolution 30] [--seconds 2]
 
-Runs `validation.TankSetup(dim=3, resolution=R, seconds=S)` (no `[solver]` keys: the default
+Runs `tank.TankSetup(dim=3, resolution=R, seconds=S)` (no `[solver]` keys: the default
 mode; R = 30 is 54,000 particles, past the coarse correction's TWO_LEVEL_FROM) with the
 pbf_cli/ of CHECKOUT (default: this one) and prints, over the second half of the frames, the
 mean of the mean particle speed, the largest and the mean max speed, the largest max
@@ -26,15 +26,16 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, args.checkout)
     import numpy as np
+    from variants import layout_module  # a checkout of either layout
 
-    from pbf_cli.measure import validation as v
-    from pbf_cli.scene.parse import parse_scene
-    from pbf_cli.sim.backend import init_taichi
-    from pbf_cli.sim.runner import Simulation
+    tank = layout_module("pbf_cli", "measure.tank", "validation")
+    parse_scene = layout_module("pbf_cli", "scene.parse", "scene").parse_scene
+    init_taichi = layout_module("pbf_cli", "sim.backend", "backend").init_taichi
+    Simulation = layout_module("pbf_cli", "sim.runner", "runner").Simulation
 
     init_taichi("cpu")
-    setup = v.TankSetup(dim=3, resolution=args.resolution, seconds=args.seconds)
-    sim = Simulation(parse_scene(v.tank_toml(setup), "<hydrostatic tank>"))
+    setup = tank.TankSetup(dim=3, resolution=args.resolution, seconds=args.seconds)
+    sim = Simulation(parse_scene(tank.tank_toml(setup), "<hydrostatic tank>"))
     rows = []
 
     def write(index, state, stats):

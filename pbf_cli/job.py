@@ -6,12 +6,10 @@ half-written output.
 
 from __future__ import annotations
 
-import contextlib
 import platform
 import re
 import signal
 import socket
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,26 +31,11 @@ from .io.output_folder import (
 )
 from .io.ply import PlyExporter, frame_name
 from .scene.schema import MAX_FRAMES, Scene
+from .sim.signals import JobInterrupted, StopSignals
 
 
 class WriteFailed(OSError):
     """Writing a frame, the manifest or a checkpoint failed (disk full...): exit code 1."""
-
-
-class JobInterrupted(RuntimeError):
-    """SIGTERM / SIGINT: the job stopped after a whole frame (exit code 128 + signal)."""
-
-    def __init__(self, signum: int, frame: int, checkpoint: Path | None, abandoned: bool = False):
-        self.signum, self.frame, self.checkpoint = signum, frame, checkpoint
-        self.exit_code = 128 + signum
-        name = signal.Signals(signum).name
-        if abandoned:
-            msg = f"interrupted twice ({name}): abandoned the frame in progress"
-        else:
-            where = (f"checkpoint {checkpoint}" if checkpoint
-                     else "no checkpoint (output.checkpoint_every = 0)")
-            msg = f"interrupted by {name} after frame {frame}; {where}"
-        super().__init__(f"{msg}; continue with the same command and --resume")
 
 
 @dataclass
@@ -232,7 +215,7 @@ class Job:
         every = scene.output.checkpoint_every
         digest = scene.physics_hash()
         t0 = time.perf_counter()
-        with _StopSignals() as stop:
+        with StopSignals() as stop:
             sim = Simulation(scene, self.layout)
             if plan.start is not None:
                 sim.restore(plan.start.state)
@@ -368,7 +351,7 @@ class Job:
             "jobs": jobs,
         }, kept)
 
-    def _finish(self, manifest: Manifest, stop: "_StopSignals", error: BaseException | None,
+    def _finish(self, manifest: Manifest, stop: "StopSignals", error: BaseException | None,
                 interrupted: bool = False) -> None:
         """The job's closing record (status, last frame, completeness), manifest compacted. After
         an error it is best effort: the journal already lists every frame on disk."""
@@ -432,46 +415,3 @@ def _cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-class _StopSignals:
-    """SIGTERM / SIGINT set a flag the frame loop reads between frames; a second one abandons
-    the frame in progress at once, unless it arrives inside a critical section (a frame being
-    renamed and journalled, a checkpoint, the closing manifest): then it only stops the job at
-    the next frame boundary, which the first signal does anyway."""
-
-    SIGNALS = (signal.SIGTERM, signal.SIGINT)
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old: dict = {}
-        self._critical = 0
-
-    def __enter__(self) -> "_StopSignals":
-        if threading.current_thread() is threading.main_thread():
-            for s in self.SIGNALS:
-                self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def _handle(self, signum, _frame) -> None:
-        if self.signum is None:
-            self.signum = signum
-            return
-        if self._critical == 0:
-            raise JobInterrupted(signum, -1, None, abandoned=True)
-
-    @contextlib.contextmanager
-    def critical(self):
-        self._critical += 1
-        try:
-            yield
-        finally:
-            self._critical -= 1
-
-    def requested(self) -> bool:
-        return self.signum is not None
-
-    def __exit__(self, *exc) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        self._old = {}

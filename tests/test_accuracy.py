@@ -12,6 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from pbf_cli.commands import main
+from pbf_cli.measure import tank
 from pbf_cli.measure import validation as v
 from pbf_cli.measure.bench import pareto, plot_pareto, select_configs, sweep_configs
 from pbf_cli.scene.parse import parse_scene
@@ -254,7 +255,7 @@ def test_bench_rejects_unknown_config(tmp_path):
 
 
 def test_hydrostatic_tank_conserves_volume(taichi_cpu):
-    r = v.run_tank(v.TankSetup(resolution=8, seconds=0.5))
+    r = tank.run_tank(tank.TankSetup(resolution=8, seconds=0.5))
     assert r.height_ratio == pytest.approx(1.0, abs=0.01)
     assert r.interior_compression <= 0.005
     assert r.max_speed < 0.5

@@ -348,9 +348,9 @@ def test_sigterm_twice_leaves_no_unlisted_frame_and_no_running_job(tmp_path):
 
 
 def test_second_signal_inside_a_critical_section_waits():
-    from pbf_cli.job import JobInterrupted, _StopSignals
+    from pbf_cli.sim.signals import JobInterrupted, StopSignals
 
-    stop = _StopSignals()
+    stop = StopSignals()
     with stop.critical():  # a frame being renamed and journalled
         stop._handle(signal.SIGTERM, None)
         stop._handle(signal.SIGTERM, None)  # does not raise here

@@ -265,12 +265,12 @@ def test_redone_frames_are_the_same_bytes_across_threads_and_through_resume(tmp_
 
 
 def test_the_3d_hydrostatic_tank_validates(taichi_cpu):
-    from pbf_cli.measure import validation as v
+    from pbf_cli.measure import tank
 
-    r = v.run_tank(v.TankSetup(dim=3, resolution=8, seconds=0.5))
-    assert abs(r.height_ratio - 1.0) <= v.HEIGHT_TOLERANCE
-    assert r.interior_compression <= v.INTERIOR_COMPRESSION_TARGET
-    assert "3D" in v.tank_lines(r)[0] and "error target" in v.tank_lines(r)[0]
+    r = tank.run_tank(tank.TankSetup(dim=3, resolution=8, seconds=0.5))
+    assert abs(r.height_ratio - 1.0) <= tank.HEIGHT_TOLERANCE
+    assert r.interior_compression <= tank.INTERIOR_COMPRESSION_TARGET
+    assert "3D" in tank.tank_lines(r)[0] and "error target" in tank.tank_lines(r)[0]
 
 
 def test_the_substep_floor_travels_with_the_checkpoint(taichi_cpu, tmp_path):

@@ -40,15 +40,8 @@ def validate_physics(case, dim, resolutions, out, cfl, max_density_error, wall_f
     solver mode (no [solver] keys); its height must stay within 1 % and its interior mean
     compression within 0.5 % (printed only, nothing written). --dim 3 for the 3D tank.
     """
-    from ..measure.validation import (
-        DamBreakSetup,
-        TankSetup,
-        run_dambreak,
-        run_tank,
-        summary_lines,
-        tank_lines,
-        write_outputs,
-    )
+    from ..measure.tank import TankSetup, run_tank, tank_lines
+    from ..measure.validation import DamBreakSetup, run_dambreak, summary_lines, write_outputs
     from ..scene.schema import DEFAULT_DENSITY_ERROR
 
     dim = int(dim)

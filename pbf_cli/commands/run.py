@@ -70,8 +70,9 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
     from ..errors import SceneError
     from ..io.joblog import text_event
     from ..io.output_folder import OutputError, OutputUnwritable
-    from ..job import Job, JobInterrupted, frame_range
+    from ..job import Job, frame_range
     from ..sim.capacity import check_capacity
+    from ..sim.signals import JobInterrupted
 
     sc = load_scene_arg(scene)
     first = 0
