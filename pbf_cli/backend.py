@@ -99,7 +99,44 @@ def vulkan_devices() -> list[tuple[str, int]] | None:
     return found
 
 
-def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False) -> str:
+# How the kernels are compiled, and so what the frames' bytes depend on (docs/portability.md).
+# "portable": strict IEEE float32 (Taichi's fast_math off: no reassociation, so no reduction
+# whose order follows the CPU's vector width, no contraction into FMA, no approximate
+# reciprocals or square roots): the same bytes on every x86-64 CPU model.
+# "native": fast_math on (Taichi's default: LLVM may reassociate float sums, and vectorises the
+# neighbour loops' sums in an order that follows the vector width and the CPU's cost model):
+# the same bytes only on the same CPU model; kept for the paired benchmarks.
+DETERMINISM = "portable"
+DETERMINISM_MODES = ("portable", "native")
+
+
+def fast_math(mode: str) -> bool:
+    if mode not in DETERMINISM_MODES:
+        raise ValueError(f"determinism mode {mode!r}: expected one of {DETERMINISM_MODES}")
+    return mode == "native"
+
+
+def apply_determinism(mode: str = DETERMINISM) -> None:
+    """Compile the kernels compiled from now on in `mode` (Taichi reads fast_math from its
+    config at each kernel's compilation: the paired benchmarks run two checkouts' modes side
+    by side in one process this way)."""
+    import taichi as ti
+
+    ti.lang.impl.current_cfg().fast_math = fast_math(mode)
+
+
+def determinism_record(arch_name: str, mode: str = DETERMINISM) -> dict:
+    """What a run's bytes depend on, for the manifest (pbf verify compares it)."""
+    import taichi as ti
+
+    from . import __version__
+
+    return {"mode": mode, "pbf": __version__, "taichi": ".".join(map(str, ti.__version__)),
+            "arch": arch_name}
+
+
+def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False,
+                determinism: str = DETERMINISM) -> str:
     """Initialise Taichi; returns the backend's name. Its banner goes to stderr only if verbose."""
     if not verbose:
         os.environ["ENABLE_TAICHI_HEADER_PRINT"] = "0"
@@ -113,6 +150,7 @@ def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = F
         import taichi as ti
 
         kwargs = dict(default_fp=ti.f32, default_ip=ti.i32, random_seed=0,
+                      fast_math=fast_math(determinism),
                       log_level=ti.INFO if verbose else ti.ERROR)
         if threads:
             kwargs["cpu_max_num_threads"] = int(threads)
