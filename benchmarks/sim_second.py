@@ -16,6 +16,10 @@ alike. Older checkouts pick a frame's substeps from its start speed (`advance_fr
 newer ones step by CFL substep by substep (`advance_frame()`); both are driven as their own
 `pbf run` drives them.
 
+`:determinism=portable|native` picks the mode the variant's kernels compile in (backend.py;
+Taichi reads fast_math at each kernel's compilation, so it is set before each of a variant's
+frames); without it, a checkout's own default (native, i.e. fast_math on, where it has none).
+
 Prints per variant and repeat: wall seconds per simulated second (the first frame, which
 compiles the kernels, is timed apart and left out), mean substeps per frame and iterations per
 substep (with, in brackets, the local peak passes of the coarse correction, which move only
@@ -49,6 +53,9 @@ def parse_variant(text: str) -> tuple[Path, dict]:
     overrides = {}
     for item in filter(None, rest.split(",")):
         key, _, value = item.partition("=")
+        if key == "determinism":  # portable or native: the kernels' compile mode (backend.py)
+            overrides[key] = value
+            continue
         overrides[key] = (None if value == "none"
                           else float(value) if any(c in value for c in ".e") else int(value))
     return Path(path), overrides
@@ -59,6 +66,11 @@ class Variant:
         self.label = f"{checkout}" + (":" + ",".join(f"{a}={b}" for a, b in overrides.items())
                                       if overrides else "")
         self.runner = importlib.import_module(f"pbf_variant{k}.runner")
+        # The checkout's own determinism mode (one without any compiled with fast_math on),
+        # or the override's: set before each of its frames, as its kernels compile lazily.
+        overrides = dict(overrides)
+        backend = importlib.import_module(f"pbf_variant{k}.backend")
+        self.determinism = overrides.pop("determinism", getattr(backend, "DETERMINISM", "native"))
         scene = importlib.import_module(f"pbf_variant{k}.scene").load_scene(scene_path)
         headline = dict(HEADLINE)
         if scene.solver.cfl is None:
@@ -69,16 +81,24 @@ class Variant:
             solver = dataclasses.replace(solver, guard=False)  # measure, never stop
         self.scene = dataclasses.replace(scene, solver=solver)
         self.old_api = "max_speed" in inspect.signature(self.runner.Simulation.advance_frame).parameters
-        self.settings = ", ".join(f"{name} {getattr(solver, name)}" for name in SHOWN
-                                  if hasattr(solver, name))
+        self.settings = ", ".join([f"determinism {self.determinism}"]
+                                  + [f"{name} {getattr(solver, name)}" for name in SHOWN
+                                     if hasattr(solver, name)])
+
+    def enter(self) -> None:
+        import taichi as ti
+
+        ti.lang.impl.current_cfg().fast_math = self.determinism == "native"
 
     def start(self) -> None:
+        self.enter()
         self.sim = self.runner.Simulation(self.scene)
         self.wall, self.substeps, self.iterations, self.mean_c, self.max_c = 0.0, [], [], [], []
         self.local = []
 
     def frame(self, timed: bool) -> None:
         sim = self.sim
+        self.enter()
         t0 = time.perf_counter()
         if self.old_api:
             v = sim.state()["velocities"]

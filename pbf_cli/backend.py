@@ -125,14 +125,17 @@ def apply_determinism(mode: str = DETERMINISM) -> None:
     ti.lang.impl.current_cfg().fast_math = fast_math(mode)
 
 
-def determinism_record(arch_name: str, mode: str = DETERMINISM) -> dict:
-    """What a run's bytes depend on, for the manifest (pbf verify compares it)."""
+def determinism_record() -> dict:
+    """What a run's bytes depend on, for the manifest (pbf verify names a difference): the
+    determinism mode the kernels compiled in, pbf's and Taichi's versions and Taichi's arch,
+    read from Taichi's live config."""
     import taichi as ti
 
     from . import __version__
 
-    return {"mode": mode, "pbf": __version__, "taichi": ".".join(map(str, ti.__version__)),
-            "arch": arch_name}
+    cfg = ti.lang.impl.current_cfg()
+    return {"mode": "native" if cfg.fast_math else "portable", "pbf": __version__,
+            "taichi": ".".join(map(str, ti.__version__)), "arch": str(cfg.arch).split(".")[-1]}
 
 
 def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False,

@@ -460,6 +460,7 @@ class Job:
             "platform": f"{platform.system()} {platform.machine()}",
             "backend": _backend_name(),
             "cpu": _cpu_name(),
+            "determinism": _determinism(),
             "scene_file": scene.source,
             "scene_sha256": digest,
             "dimension": scene.dim,
@@ -548,6 +549,15 @@ def _backend_name() -> str:
         return f"taichi {'.'.join(map(str, ti.__version__))} {arch}"
     except Exception:  # noqa: BLE001 - a record, never a reason to fail
         return "taichi"
+
+
+def _determinism() -> dict | None:
+    try:
+        from .backend import determinism_record
+
+        return determinism_record()
+    except Exception:  # noqa: BLE001 - a record, never a reason to fail
+        return None
 
 
 def _cpu_name() -> str:

@@ -66,6 +66,30 @@ LOCAL_RINGS = 1
 LOCAL_MIN_GAIN = 0.02
 
 
+def _is_vector(value) -> bool:
+    """Whether a Taichi expression is a vector (at compile time; Taichi raises on a scalar's
+    shape)."""
+    try:
+        value.get_shape()
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+
+
+# Fixed-point pair sums: a unit is FIXED_ONE, and one term is clamped to +-FIXED_TERM units
+# (an i32 sum then holds 2^31 / FIXED_ONE = 512 units).
+FIXED_BITS = 22
+FIXED_ONE = float(1 << FIXED_BITS)
+FIXED_CLAMP = float(1 << 29)
+
+
+@ti.func
+def to_fixed(v):
+    """v (already scaled) rounded to the nearest integer, halves away from zero, clamped."""
+    c = ti.min(ti.max(v, -FIXED_CLAMP), FIXED_CLAMP)
+    return ti.cast(c + ti.select(c >= 0.0, 0.5, -0.5), ti.i32)
+
+
 @dataclass(frozen=True)
 class Terms:
     """The optional physics a scene switches on; None = compiled out."""
@@ -100,6 +124,11 @@ class PBFSolver:
         samples = np.linspace(0.0, model.h, 257)
         self.tie_gradient = float(kernel_grad_mag(model.kernel, samples, dim, model.h).max())
         self.gravity = [float(g) for g in gravity]
+        # The natural scale of each pair sum's components (fixed-point sums, pair_sum): the
+        # density ratio; V0 grad W ~ 1/h; |V0 grad W|^2 ~ 1/h^2; a position delta ~ h.
+        self.density_units = (1.0,)
+        self.lambda_units = (1.0,) + (1.0 / self.h,) * dim + (1.0 / self.h ** 2,)
+        self.delta_units = (self.h,) * dim
         self.seed = int(seed) & 0xFFFFFFFF
         self.use_tensile = terms.tensile_k is not None
         if self.use_tensile:
@@ -393,21 +422,45 @@ class PBFSolver:
 
     @ti.func
     def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
-                 ties: ti.template()):
+                 ties: ti.template(), units: ti.template() = ()):
         """acc + sum over i's neighbours of term(i, j, live, W_ij, grad W_ij, tie): the one pair
         loop of every pass. The loop over the list is branch-free and stores nothing, so LLVM
-        vectorises it (8 lanes; slots past the count are masked by `live`, grad W is zero
-        there and for coincident pairs). Coincident pairs have no gradient direction; they
-        are rare and, when `ties`, a scalar loop afterwards adds them with a hashed
-        antisymmetric direction (term called with tie=True)."""
+        vectorises it (slots past the count are masked by `live`, grad W is zero there and for
+        coincident pairs). With `units` (one per component of acc: its natural scale), the sum
+        is taken in fixed point, FIXED_BITS bits below each unit: integer sums are order-free,
+        so LLVM vectorises the loop in strict IEEE arithmetic (backend.py, "portable") and the
+        result is the same whatever the vector width; without, the float sum runs in slot
+        order (scalar: the order is the source's). Coincident pairs have no gradient
+        direction; they are rare and, when `ties`, a scalar loop afterwards adds them with a
+        hashed antisymmetric direction (term called with tie=True)."""
         xi = x[i]
         count = self.grid.neighbour_count[i]
         n_ties = 0
-        for k in range(self.padded(count)):
-            j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
-            acc += term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
-            if ti.static(ties):
-                n_ties += self.live_tie(r_sq, live)
+        if ti.static(len(units) == 0):
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+                acc += term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+                if ti.static(ties):
+                    n_ties += self.live_tie(r_sq, live)
+        else:
+            scale = ti.static([FIXED_ONE / u for u in units])
+            width = ti.static(len(units))
+            fixed = ti.Vector.zero(ti.i32, width)
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+                t = term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+                if ti.static(width == 1 and not _is_vector(t)):
+                    fixed[0] += to_fixed(t * scale[0])
+                else:
+                    for a in ti.static(range(width)):
+                        fixed[a] += to_fixed(t[a] * scale[a])
+                if ti.static(ties):
+                    n_ties += self.live_tie(r_sq, live)
+            if ti.static(width == 1 and not _is_vector(acc)):
+                acc += ti.cast(fixed[0], ti.f32) * (1.0 / scale[0])
+            else:
+                for a in ti.static(range(width)):
+                    acc[a] += ti.cast(fixed[a], ti.f32) * (1.0 / scale[a])
         if ti.static(ties):
             if n_ties > 0:
                 for k in range(count):
@@ -435,7 +488,8 @@ class PBFSolver:
         acc[0] = density + self.self_density
         for a in ti.static(range(self.dim)):
             acc[1 + a] = grad_i[a]
-        acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True)
+        acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True,
+                            ti.static(self.lambda_units))
         grad = ti.Vector.zero(ti.f32, self.dim)  # grad_i C_i
         for a in ti.static(range(self.dim)):
             grad[a] = acc[1 + a]
@@ -448,7 +502,7 @@ class PBFSolver:
         recomputed: its neighbours may have come closer since (stale, it would over-push)."""
         denominator = self.denominators[i]
         density_now = self.pair_sum(nbrs, self.predicted, i, density + self.self_density,
-                                    self.density_term, False)
+                                    self.density_term, False, ti.static(self.density_units))
         if density_now > 1.0 + REFRESH_ABOVE:
             density_now, denominator = self.full_constraint(nbrs, i, density, grad_i)
             self.denominators[i] = denominator
@@ -548,7 +602,8 @@ class PBFSolver:
         energy into a resting 3D tank; the half-spacing contact clamp keeps the bottom row
         where the lattice puts it instead."""
         dp = self.lambdas[i] * self.wall_gradients[i]
-        return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True)
+        return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True,
+                             ti.static(self.delta_units))
 
     @ti.kernel
     def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32,
@@ -693,4 +748,5 @@ class PBFSolver:
             density, _ = self.boundary.terms(self.positions[i])
             density += self.self_density
             self.density_ratio[i] = self.pair_sum(nbrs, self.positions, i, density,
-                                                   self.density_term, False)
+                                                   self.density_term, False,
+                                                   ti.static(self.density_units))
