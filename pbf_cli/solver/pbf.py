@@ -76,18 +76,21 @@ def _is_vector(value) -> bool:
         return False
 
 
-# Fixed-point pair sums: a unit is FIXED_ONE, and one term is clamped to +-FIXED_TERM units
-# (an i32 sum then holds 2^31 / FIXED_ONE = 512 units).
-FIXED_BITS = 22
+# Fixed-point pair sums: a unit is FIXED_ONE (2^-23 resolution, like float32 near 1), truncated
+# toward zero (at most 2^-23 units a term: a bias below 1e-5 on a sum of 60); an i32 sum holds
+# +-256 units. The density and gradient terms are bounded by the kernel's maxima; the delta
+# terms (lambda without bound in a blow-up) are clamped to +-FIXED_CLAMP units first.
+FIXED_BITS = 23
 FIXED_ONE = float(1 << FIXED_BITS)
-FIXED_CLAMP = float(1 << 29)
+FIXED_CLAMP = 64.0 * FIXED_ONE
 
 
 @ti.func
-def to_fixed(v):
-    """v (already scaled) rounded to the nearest integer, halves away from zero, clamped."""
-    c = ti.min(ti.max(v, -FIXED_CLAMP), FIXED_CLAMP)
-    return ti.cast(c + ti.select(c >= 0.0, 0.5, -0.5), ti.i32)
+def to_fixed(v, clamp: ti.template()):
+    """v (already scaled to FIXED_ONE a unit) truncated to an integer (clamped if `clamp`)."""
+    if ti.static(clamp):
+        v = ti.min(ti.max(v, -FIXED_CLAMP), FIXED_CLAMP)
+    return ti.cast(v, ti.i32)
 
 
 @dataclass(frozen=True)
@@ -422,12 +425,12 @@ class PBFSolver:
 
     @ti.func
     def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
-                 ties: ti.template(), units: ti.template() = ()):
+                 ties: ti.template(), units: ti.template() = (), clamp: ti.template() = False):
         """acc + sum over i's neighbours of term(i, j, live, W_ij, grad W_ij, tie): the one pair
         loop of every pass. The loop over the list is branch-free and stores nothing, so LLVM
         vectorises it (slots past the count are masked by `live`, grad W is zero there and for
         coincident pairs). With `units` (one per component of acc: its natural scale), the sum
-        is taken in fixed point, FIXED_BITS bits below each unit: integer sums are order-free,
+        is taken in fixed point, FIXED_BITS bits below each unit (terms clamped if `clamp`): integer sums are order-free,
         so LLVM vectorises the loop in strict IEEE arithmetic (backend.py, "portable") and the
         result is the same whatever the vector width; without, the float sum runs in slot
         order (scalar: the order is the source's). Coincident pairs have no gradient
@@ -450,10 +453,10 @@ class PBFSolver:
                 j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
                 t = term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
                 if ti.static(width == 1 and not _is_vector(t)):
-                    fixed[0] += to_fixed(t * scale[0])
+                    fixed[0] += to_fixed(t * scale[0], clamp)
                 else:
                     for a in ti.static(range(width)):
-                        fixed[a] += to_fixed(t[a] * scale[a])
+                        fixed[a] += to_fixed(t[a] * scale[a], clamp)
                 if ti.static(ties):
                     n_ties += self.live_tie(r_sq, live)
             if ti.static(width == 1 and not _is_vector(acc)):
@@ -603,7 +606,7 @@ class PBFSolver:
         where the lattice puts it instead."""
         dp = self.lambdas[i] * self.wall_gradients[i]
         return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True,
-                             ti.static(self.delta_units))
+                             ti.static(self.delta_units), True)
 
     @ti.kernel
     def apply_position_deltas(self, nbrs: ti.template(), tick: ti.u32, iteration: ti.i32,
