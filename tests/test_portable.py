@@ -1,0 +1,94 @@
+"""Frames byte-identical across x86-64 CPU models (issue 23; docs/portability.md).
+
+QEMU's user mode runs the whole Python process under an emulated CPU, so Taichi's LLVM compiles
+the kernels for that CPU: `-cpu Nehalem` (SSE4.2: 128-bit vectors, no AVX, no FMA) and `-cpu
+Haswell` (AVX2, FMA) against the machine's own. Small scenes that switch every optional feature
+on between them, two frames each (emulation is ~50x slower); every run gets its own empty
+Taichi offline cache, so none reuses code compiled for another CPU. Skipped where qemu-x86_64 is
+missing (Debian: apt-get install qemu-user).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from tests.tiny_scenes import to_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+QEMU = shutil.which("qemu-x86_64")
+CPUS = ("Nehalem", "Haswell")
+
+# 3D, 288 particles: the error target with every lever (peak bound, Chebyshev, reused
+# denominators, the coarse correction), s_corr, XSPH, vorticity, wall friction and the pusher.
+LEVERS_3D = {
+    "scene": {"name": "levers_3d", "dimension": 3, "frames": 2, "fps": 60, "seed": 0},
+    "domain": {"min": [0.0, 0.0, 0.0], "max": [0.36, 0.3, 0.24]},
+    "fluid": {"spacing": 0.03, "rest_density": 1000.0,
+              "block": [{"min": [0.0, 0.0, 0.0], "max": [0.24, 0.24, 0.12]}]},
+    "solver": {"substeps": 2, "max_density_error": 0.002, "max_peak_error": 0.02,
+               "chebyshev_rho": 0.9, "reuse_denominators": True, "coarse_correction": True,
+               "cfl": 0.4, "gravity": [0.0, -9.81, 0.0],
+               "tensile": {"k": 0.1, "n": 4, "dq": 0.2}, "viscosity": {"c": 0.01},
+               "vorticity": {"epsilon": 0.0002}, "wall_friction": {"c_f": 0.01}},
+    "pusher": {"wall": "x+", "keyframes": [[0.0, 0.36], [0.25, 0.3], [0.5, 0.36]], "repeat": True},
+    "output": {"attributes": ["velocity", "density", "id"]},
+}
+
+# 3D with a mesh obstacle (rotated: the host-side transform and the signed-distance table) and
+# a moving sphere, in fixed mode.
+OBSTACLES_3D = {
+    "scene": {"name": "obstacles_3d", "dimension": 3, "frames": 2, "fps": 60, "seed": 0},
+    "domain": {"min": [0.0, 0.0, 0.0], "max": [0.6, 0.3, 0.3]},
+    "fluid": {"spacing": 0.03, "rest_density": 1000.0,
+              "block": [{"min": [0.0, 0.0, 0.0], "max": [0.18, 0.24, 0.3]}]},
+    "solver": {"substeps": 2, "iterations": 3, "gravity": [0.0, -9.81, 0.0]},
+    "obstacle": [{"name": "rock", "mesh": str(ROOT / "configs/meshes/rock.ply"), "scale": 0.5,
+                  "rotate": [10.0, 30.0, 0.0], "translate": [0.4, 0.05, 0.15]}],
+    "output": {"attributes": ["velocity", "density", "id"]},
+}
+
+
+def interpreter() -> str:
+    """The venv's real interpreter (qemu runs a binary, not the venv's symlink)."""
+    return os.path.realpath(sys.executable)
+
+
+def run_frames(scene: Path, out: Path, cpu: str | None, frames: str) -> list[str]:
+    """sha256 lines of `pbf run` (1 thread), natively (cpu None) or under qemu -cpu CPU, with
+    an empty offline cache of its own."""
+    cache = Path(tempfile.mkdtemp(prefix="pbf-ti-cache-"))
+    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(cache),
+               PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in sys.path if p]))
+    cmd = [interpreter(), "-m", "pbf_cli", "run", str(scene), "--out", str(out), "--frames",
+           frames, "--threads", "1", "-q", "--overwrite"]
+    if cpu:
+        cmd = [QEMU, "-cpu", cpu] + cmd
+    try:
+        r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+    assert r.returncode == 0, f"{cpu or 'native'}: {r.stderr[-2000:]}"
+    c = subprocess.run([interpreter(), "-m", "pbf_cli", "checksum", str(out), "--relative"],
+                       env=env, capture_output=True, text=True, check=True)
+    return c.stdout.splitlines()
+
+
+@pytest.mark.skipif(QEMU is None, reason="qemu-x86_64 not installed (apt-get install qemu-user)")
+@pytest.mark.parametrize("name, scene, frames", [("levers_3d", LEVERS_3D, "2"),
+                                                 ("obstacles_3d", OBSTACLES_3D, "1")])
+def test_frames_identical_on_other_cpus(tmp_path, name, scene, frames):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(to_toml(scene))
+    native = run_frames(path, tmp_path / "native", None, frames)
+    with ThreadPoolExecutor(len(CPUS)) as pool:  # both emulated CPUs at once (2 cores)
+        emulated = list(pool.map(lambda cpu: run_frames(path, tmp_path / cpu, cpu, frames), CPUS))
+    for cpu, lines in zip(CPUS, emulated):
+        assert lines == native, f"-cpu {cpu}: frames differ from the native run"
