@@ -180,18 +180,23 @@ class Interrupted(click.ClickException):
 @click.option("--tolerance", type=click.FloatRange(min=0.0), default=None, metavar="METRES",
               help="With --against: accept frames whose particles moved at most this far "
                    "(frames read back with trimesh) instead of requiring equal hashes.")
-def verify(directory, against, tolerance):
+@click.option("--metrics", is_flag=True,
+              help="With --against: compare each frame's physics (mass, centroid, kinetic "
+                   "energy, mean and max compression, front) within documented tolerances "
+                   "instead of bytes (GPU runs, another Taichi release).")
+def verify(directory, against, tolerance, metrics):
     """Check a run folder against its manifest (or another run).
 
     Without --against: every listed frame exists and matches its SHA-256, none is missing or
     extra. Exit 0 all match, 1 a mismatch (one line per bad frame), 2 bad input.
     """
-    from .io.verify import VerifyError, compare_runs, verify_dir
+    from .io.verify import VerifyError, compare_metrics, compare_runs, verify_dir
 
-    if tolerance is not None and against is None:
-        raise BadInput("--tolerance needs --against")
+    if (tolerance is not None or metrics) and against is None:
+        raise BadInput(f"{'--metrics' if metrics else '--tolerance'} needs --against")
     try:
         report = (verify_dir(directory) if against is None
+                  else compare_metrics(directory, against) if metrics
                   else compare_runs(directory, against, tolerance))
     except VerifyError as e:
         raise BadInput(str(e)) from None
