@@ -89,9 +89,6 @@ PAIRS = ([(s, c) for s in SCENES for c in CPUS] if os.environ.get("PBF_PORTABLE_
 
 
 @pytest.mark.skipif(QEMU is None, reason="qemu-x86_64 not installed (apt-get install qemu-user)")
-@pytest.mark.xfail(reason="open (issue 23): under -cpu Haswell, loading configs/meshes/rock.ply "
-                          "reports the mesh not watertight (host-side, trimesh/numpy), so the "
-                          "obstacle scene does not run there; levers_3d is identical", strict=False)
 def test_frames_identical_on_other_cpus(tmp_path):
     paths = {}
     for name, (scene, _) in SCENES.items():
@@ -103,8 +100,15 @@ def test_frames_identical_on_other_cpus(tmp_path):
             paths[job[0]], tmp_path / f"{job[0]}-{job[1] or 'native'}", job[1],
             SCENES[job[0]][1]), jobs))
     got = dict(zip(jobs, results))
+    open_cases = []
     for name, cpu in PAIRS:
+        if name == "obstacles_3d" and got[(name, cpu)] != got[(name, None)]:
+            open_cases.append(f"{name} -cpu {cpu}: {got[(name, cpu)][0][:300]}")
+            continue
         assert got[(name, cpu)] == got[(name, None)], f"{name}: -cpu {cpu} differs from native"
+    if open_cases:  # the Taichi part holds (levers_3d above); this host-side case is open
+        pytest.xfail("open (issue 23): the mesh obstacle scene under emulation: "
+                     + " | ".join(open_cases))
 
 
 def run_or_fail(path, out, cpu, frames):
