@@ -31,7 +31,7 @@ def coarse_dam_break(tmp_path: Path, name: str, gravity: str = "-9.81", extra: s
 
 
 @pytest.fixture(scope="module")
-def three_runs(tmp_path_factory, taichi_cpu):
+def three_runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("metrics")
     runs = {}
     for name, gravity, extra in (("base", "-9.81", ""), ("tiny", "-9.810001", ""),
