@@ -3,7 +3,7 @@ tolerances, not bytes; and the determinism record a mismatch of bytes is explain
 
 The physics test runs a coarser copy of the bundled dam_break_2d (spacing 0.02 m instead of
 0.01 m: 1,250 particles) over its first second, three times: as is, with gravity perturbed by
-one part in 10^7 (chaotic: the bytes differ from the first frames), and with kernel_ratio 2.5
+two parts in 10^6 (two float32 ulps) (chaotic: the bytes differ from the first frames), and with kernel_ratio 2.5
 instead of 2.0 (other physics)."""
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def coarse_dam_break(tmp_path: Path, name: str, gravity: str = "-9.81", extra: s
 def three_runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("metrics")
     runs = {}
-    for name, gravity, extra in (("base", "-9.81", ""), ("tiny", "-9.810001", ""),
+    for name, gravity, extra in (("base", "-9.81", ""), ("tiny", "-9.81002", ""),
                                  ("kernel", "-9.81", "kernel_ratio = 2.5")):
         out = tmp / name
         r = pbf("run", coarse_dam_break(tmp, name, gravity, extra), "--out", out,
@@ -57,7 +57,7 @@ def test_a_tiny_perturbation_keeps_the_physics_within_tolerance(three_runs):
 def test_another_kernel_ratio_is_caught_with_the_frame_and_quantity(three_runs):
     report = compare_metrics(three_runs["kernel"], three_runs["base"])
     assert not report.ok
-    assert report.first_bad is not None and report.first_bad > 0
+    assert report.first_bad is not None  # frame 0 already: h sets the particle mass
     assert report.problems[0].startswith(f"frame {report.first_bad}: ")
     r = pbf("verify", three_runs["kernel"], "--against", three_runs["base"], "--metrics")
     assert r.exit_code == 1 and f"first: frame {report.first_bad}" in r.stdout
