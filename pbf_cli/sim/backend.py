@@ -112,7 +112,47 @@ def usable_threads(requested: int) -> tuple[int, str | None]:
     return cpus, f"--threads {requested}: this machine runs {cpus} at once; using {cpus}"
 
 
-def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False) -> str:
+# How the kernels are compiled, and so what the frames' bytes depend on (docs/portability.md).
+# "portable": strict IEEE float32 (Taichi's fast_math off: no reassociation, so no reduction
+# whose order follows the CPU's vector width, no contraction into FMA, no approximate
+# reciprocals or square roots): the same bytes on every x86-64 CPU model.
+# "native": fast_math on (Taichi's default: LLVM may reassociate float sums, and vectorises the
+# neighbour loops' sums in an order that follows the vector width and the CPU's cost model):
+# the same bytes only on the same CPU model; kept for the paired benchmarks.
+DETERMINISM = "portable"
+DETERMINISM_MODES = ("portable", "native")
+
+
+def fast_math(mode: str) -> bool:
+    if mode not in DETERMINISM_MODES:
+        raise ValueError(f"determinism mode {mode!r}: expected one of {DETERMINISM_MODES}")
+    return mode == "native"
+
+
+def apply_determinism(mode: str = DETERMINISM) -> None:
+    """Compile the kernels compiled from now on in `mode` (Taichi reads fast_math from its
+    config at each kernel's compilation: the paired benchmarks run two checkouts' modes side
+    by side in one process this way)."""
+    import taichi as ti
+
+    ti.lang.impl.current_cfg().fast_math = fast_math(mode)
+
+
+def determinism_record() -> dict:
+    """What a run's bytes depend on, for the manifest (pbf verify names a difference): the
+    determinism mode the kernels compiled in, pbf's and Taichi's versions and Taichi's arch,
+    read from Taichi's live config."""
+    import taichi as ti
+
+    from .. import __version__
+
+    cfg = ti.lang.impl.current_cfg()
+    return {"mode": "native" if cfg.fast_math else "portable", "pbf": __version__,
+            "taichi": ".".join(map(str, ti.__version__)), "arch": str(cfg.arch).split(".")[-1]}
+
+
+def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = False,
+                determinism: str = DETERMINISM) -> str:
     """Initialise Taichi; returns the backend's name. Its banner goes to stderr only if verbose."""
     if not verbose:
         os.environ["ENABLE_TAICHI_HEADER_PRINT"] = "0"
@@ -126,6 +166,7 @@ def init_taichi(arch: str = "cpu", threads: int | None = None, verbose: bool = F
         import taichi as ti
 
         kwargs = dict(default_fp=ti.f32, default_ip=ti.i32, random_seed=0,
+                      fast_math=fast_math(determinism),
                       log_level=ti.INFO if verbose else ti.ERROR)
         if threads:
             kwargs["cpu_max_num_threads"] = int(threads)

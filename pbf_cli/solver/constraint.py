@@ -43,7 +43,8 @@ class DensityConstraint:
         acc[0] = density + self.self_density
         for a in ti.static(range(self.dim)):
             acc[1 + a] = grad_i[a]
-        acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True)
+        acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True,
+                            ti.static(self.lambda_units))
         grad = ti.Vector.zero(ti.f32, self.dim)  # grad_i C_i
         for a in ti.static(range(self.dim)):
             grad[a] = acc[1 + a]
@@ -56,7 +57,7 @@ class DensityConstraint:
         recomputed: its neighbours may have come closer since (stale, it would over-push)."""
         denominator = self.denominators[i]
         density_now = self.pair_sum(nbrs, self.predicted, i, density + self.self_density,
-                                    self.density_term, False)
+                                    self.density_term, False, ti.static(self.density_units))
         if density_now > 1.0 + REFRESH_ABOVE:
             density_now, denominator = self.full_constraint(nbrs, i, density, grad_i)
             self.denominators[i] = denominator
@@ -99,7 +100,8 @@ class DensityConstraint:
         energy into a resting 3D tank; the half-spacing contact clamp keeps the bottom row
         where the lattice puts it instead."""
         dp = self.lambdas[i] * self.wall_gradients[i]
-        return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True)
+        return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True,
+                             ti.static(self.delta_units), True)
 
     @ti.func
     def pair_weight(self, i, j, w):

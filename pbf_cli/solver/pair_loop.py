@@ -13,27 +13,78 @@ from .grid import LANES
 from .kernels import cubic_pair, hash_unit, poly6_spiky_pair
 
 
+def _is_vector(value) -> bool:
+    """Whether a Taichi expression is a vector (at compile time; Taichi raises on a scalar's
+    shape)."""
+    try:
+        value.get_shape()
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+
+
+# Fixed-point pair sums: a unit is FIXED_ONE (2^-23 resolution, like float32 near 1), truncated
+# toward zero (at most 2^-23 units a term: a bias below 1e-5 on a sum of 60); an i32 sum holds
+# +-256 units. The density and gradient terms are bounded by the kernel's maxima; the delta
+# terms (lambda without bound in a blow-up) are clamped to +-FIXED_CLAMP units first.
+FIXED_BITS = 23
+FIXED_ONE = float(1 << FIXED_BITS)
+FIXED_CLAMP = 64.0 * FIXED_ONE
+
+
+@ti.func
+def to_fixed(v, clamp: ti.template()):
+    """v (already scaled to FIXED_ONE a unit) truncated to an integer (clamped if `clamp`)."""
+    if ti.static(clamp):
+        v = ti.min(ti.max(v, -FIXED_CLAMP), FIXED_CLAMP)
+    return ti.cast(v, ti.i32)
+
+
 @ti.data_oriented
 class PairLoop:
     """Part of PBFSolver: its neighbour grid, kernel and particle ids are read from self."""
 
     @ti.func
     def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
-                 ties: ti.template()):
+                 ties: ti.template(), units: ti.template() = (), clamp: ti.template() = False):
         """acc + sum over i's neighbours of term(i, j, live, W_ij, grad W_ij, tie): the one pair
         loop of every pass. The loop over the list is branch-free and stores nothing, so LLVM
-        vectorises it (8 lanes; slots past the count are masked by `live`, grad W is zero
-        there and for coincident pairs). Coincident pairs have no gradient direction; they
-        are rare and, when `ties`, a scalar loop afterwards adds them with a hashed
-        antisymmetric direction (term called with tie=True)."""
+        vectorises it (slots past the count are masked by `live`, grad W is zero there and for
+        coincident pairs). With `units` (one per component of acc: its natural scale), the sum
+        is taken in fixed point, FIXED_BITS bits below each unit (terms clamped if `clamp`): integer sums are order-free,
+        so LLVM vectorises the loop in strict IEEE arithmetic (backend.py, "portable") and the
+        result is the same whatever the vector width; without, the float sum runs in slot
+        order (scalar: the order is the source's). Coincident pairs have no gradient
+        direction; they are rare and, when `ties`, a scalar loop afterwards adds them with a
+        hashed antisymmetric direction (term called with tie=True)."""
         xi = x[i]
         count = self.grid.neighbour_count[i]
         n_ties = 0
-        for k in range(self.padded(count)):
-            j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
-            acc += term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
-            if ti.static(ties):
-                n_ties += self.live_tie(r_sq, live)
+        if ti.static(len(units) == 0):
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+                acc += term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+                if ti.static(ties):
+                    n_ties += self.live_tie(r_sq, live)
+        else:
+            scale = ti.static([FIXED_ONE / u for u in units])
+            width = ti.static(len(units))
+            fixed = ti.Vector.zero(ti.i32, width)
+            for k in range(self.padded(count)):
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+                t = term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+                if ti.static(width == 1 and not _is_vector(t)):
+                    fixed[0] += to_fixed(t * scale[0], clamp)
+                else:
+                    for a in ti.static(range(width)):
+                        fixed[a] += to_fixed(t[a] * scale[a], clamp)
+                if ti.static(ties):
+                    n_ties += self.live_tie(r_sq, live)
+            if ti.static(width == 1 and not _is_vector(acc)):
+                acc += ti.cast(fixed[0], ti.f32) * (1.0 / scale[0])
+            else:
+                for a in ti.static(range(width)):
+                    acc[a] += ti.cast(fixed[a], ti.f32) * (1.0 / scale[a])
         if ti.static(ties):
             if n_ties > 0:
                 for k in range(count):

@@ -77,6 +77,11 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
         samples = np.linspace(0.0, model.h, 257)
         self.tie_gradient = float(kernel_grad_mag(model.kernel, samples, dim, model.h).max())
         self.gravity = [float(g) for g in gravity]
+        # The natural scale of each pair sum's components (fixed-point sums, pair_sum): the
+        # density ratio; V0 grad W ~ 1/h; |V0 grad W|^2 ~ 1/h^2; a position delta ~ h.
+        self.density_units = (1.0,)
+        self.lambda_units = (1.0,) + (1.0 / self.h,) * dim + (1.0 / self.h ** 2,)
+        self.delta_units = (self.h,) * dim
         self.seed = int(seed) & 0xFFFFFFFF
         self.use_tensile = terms.tensile_k is not None
         if self.use_tensile:
@@ -262,4 +267,5 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
             density, _ = self.boundary.terms(self.positions[i])
             density += self.self_density
             self.density_ratio[i] = self.pair_sum(nbrs, self.positions, i, density,
-                                                   self.density_term, False)
+                                                   self.density_term, False,
+                                                   ti.static(self.density_units))
