@@ -15,8 +15,9 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/pbf run configs/paper_3d.toml --out frames/ --overwrite
 
+# One worker per core: most tests are small scenes whose time is Taichi's one-threaded JIT.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs
+	$(BIN)/python -m pytest -q -rs -n auto --dist loadgroup
 
 # The real-Slurm tests alone: tests/slurm_cluster.py starts munged, slurmctld and one slurmd
 # (needs root and `apt-get install slurm-wlm munge`; skipped, saying why, where they are missing).

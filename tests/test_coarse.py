@@ -303,7 +303,9 @@ def test_a_run_of_the_first_coarse_correction_does_not_resume_on_this_one():
     assert scene.physics_hash() != (
         "c016b825addaf9a507b33330de0502077fcf09ca09914a22271914fbaff8947c")
     text = (ROOT / "configs" / "paper_2d.toml").read_text()
-    assert parse_scene(text, "paper_2d").physics_hash() == (
+    # paper_2d's own keys did not change, but since issue 23 the arithmetic did (every scene's
+    # hash holds the solver's NUMERICS revision and Taichi's release): 2ce1975's runs are refused
+    assert parse_scene(text, "paper_2d").physics_hash() != (
         "e8d4e45a0a1c89b24a864ae1161736b07226861c52da9b767aac264f44c3cb70")  # 2ce1975's
 
 

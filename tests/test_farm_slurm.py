@@ -19,7 +19,9 @@ from slurm_cluster import SlurmCluster, available
 from tiny_scenes import TINY_2D
 
 WHY = available()
-pytestmark = pytest.mark.skipif(WHY is not None, reason=f"no Slurm here: {WHY}")
+# One cluster for the module: under pytest-xdist every test of it runs in the same worker.
+pytestmark = [pytest.mark.skipif(WHY is not None, reason=f"no Slurm here: {WHY}"),
+              pytest.mark.xdist_group("slurm")]
 
 CHEAP = {"output.checkpoint_every": 4, "solver.substeps": 8, "solver.iterations": 2}
 

@@ -42,16 +42,20 @@ LEVERS_3D = {
     "output": {"attributes": ["velocity", "density", "id"]},
 }
 
-# 3D with a mesh obstacle (rotated: the host-side transform and the signed-distance table) and
-# a moving sphere, in fixed mode.
+# 3D with a mesh obstacle (rotated: the host-side transform, the closed-mesh test and the
+# signed-distance table), a rotated box, and an oscillating pusher (a sine on the host), in
+# fixed mode.
 OBSTACLES_3D = {
     "scene": {"name": "obstacles_3d", "dimension": 3, "frames": 2, "fps": 60, "seed": 0},
     "domain": {"min": [0.0, 0.0, 0.0], "max": [0.6, 0.3, 0.3]},
     "fluid": {"spacing": 0.03, "rest_density": 1000.0,
-              "block": [{"min": [0.0, 0.0, 0.0], "max": [0.18, 0.24, 0.3]}]},
+              "block": [{"min": [0.06, 0.0, 0.0], "max": [0.24, 0.24, 0.3]}]},
     "solver": {"substeps": 2, "iterations": 3, "gravity": [0.0, -9.81, 0.0]},
     "obstacle": [{"name": "rock", "mesh": str(ROOT / "configs/meshes/rock.ply"), "scale": 0.5,
-                  "rotate": [10.0, 30.0, 0.0], "translate": [0.4, 0.06, 0.15]}],
+                  "rotate": [10.0, 30.0, 0.0], "translate": [0.4, 0.06, 0.15]},
+                 {"name": "plank", "box": {"min": [-0.05, -0.01, -0.1], "max": [0.05, 0.01, 0.1]},
+                  "rotate": [0.0, 20.0, 35.0], "translate": [0.5, 0.2, 0.15]}],
+    "pusher": {"wall": "x-", "oscillate": {"amplitude": 0.02, "period": 0.3, "rest": 0.03}},
     "output": {"attributes": ["velocity", "density", "id"]},
 }
 
@@ -100,15 +104,10 @@ def test_frames_identical_on_other_cpus(tmp_path):
             paths[job[0]], tmp_path / f"{job[0]}-{job[1] or 'native'}", job[1],
             SCENES[job[0]][1]), jobs))
     got = dict(zip(jobs, results))
-    open_cases = []
     for name, cpu in PAIRS:
-        if name == "obstacles_3d" and got[(name, cpu)] != got[(name, None)]:
-            open_cases.append(f"{name} -cpu {cpu}: {got[(name, cpu)][0][:300]}")
-            continue
-        assert got[(name, cpu)] == got[(name, None)], f"{name}: -cpu {cpu} differs from native"
-    if open_cases:  # the Taichi part holds (levers_3d above); this host-side case is open
-        pytest.xfail("open (issue 23): the mesh obstacle scene under emulation: "
-                     + " | ".join(open_cases))
+        assert got[(name, None)][0].endswith("frame_0000.ply"), got[(name, None)][0][:300]
+        assert got[(name, cpu)] == got[(name, None)], \
+            f"{name}: -cpu {cpu} differs from native: {got[(name, cpu)][0][:300]}"
 
 
 def run_or_fail(path, out, cpu, frames):

@@ -447,3 +447,17 @@ def test_damaged_checkpoint_is_skipped_for_an_older_one(tmp_path, reference):
     ckpt, _ = find_checkpoint(out, manifest(out)["scene_sha256"], warn=warnings.append)
     assert ckpt.frame == older and len(warnings) == 1
     assert find_checkpoint(out, "f" * 64)[0] is None  # another scene's hash
+
+
+def test_the_identity_hash_holds_the_arithmetic_and_taichis_release(monkeypatch, scene_file):
+    """Frames depend on the code as well as the scene: a run made by other arithmetic (an
+    earlier release) or another Taichi release must not be resumed by this one."""
+    from pbf_cli.scene import schema
+
+    scene = load_scene(scene_file)
+    now = scene.physics_hash()
+    monkeypatch.setattr(schema, "NUMERICS", schema.NUMERICS - 1)
+    assert scene.physics_hash() != now
+    monkeypatch.undo()
+    monkeypatch.setattr(schema, "_taichi_release", lambda: "1.7.0")
+    assert scene.physics_hash() != now

@@ -1,4 +1,4 @@
-"""The farm commands: `pbf submit`, `pbf sweep`, `pbf status` (registered in cli.py)."""
+"""The farm commands: `pbf submit`, `pbf sweep`, `pbf status` (registered in commands/__init__.py)."""
 
 from __future__ import annotations
 

@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from .exact import dot_rows, norm_rows
+
 
 def _edge_coefficients(u, v):
     """Edge u-v in the (y, z) plane as E(p) = A p_y + B p_z + C, the orientation of p, computed
@@ -123,9 +125,7 @@ def mesh_inside(tris: np.ndarray, points: np.ndarray) -> np.ndarray:
 def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
     """|p - closest point of triangle abc| for arrays of pairs (Ericson, Real-Time Collision
     Detection, 5.1.5), every Voronoi region by masks."""
-    def dot(u, v):
-        return np.einsum("ij,ij->i", u, v)
-
+    dot = dot_rows
     ab, ac, ap, bp, cp = b - a, c - a, p - a, p - b, p - c
     d1, d2, d3, d4, d5, d6 = dot(ab, ap), dot(ac, ap), dot(ab, bp), dot(ac, bp), dot(ab, cp), \
         dot(ac, cp)
@@ -145,7 +145,7 @@ def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.n
         for mask, point in cases:
             if mask.any():
                 q = np.where(mask[:, None], point(), q)
-    return np.linalg.norm(p - q, axis=1)
+    return norm_rows(p - q)
 
 
 def mesh_distance(tris: np.ndarray, spec) -> np.ndarray:
@@ -195,11 +195,11 @@ def _offer(best, nearest, flat, tri, tris, spec, chunk: int = 250_000) -> None:
     """best[p] = min(best[p], dist(p, triangle)), remembering the triangle (ties: lower id);
     a triangle whose bounding sphere is no nearer than best[p] is not evaluated."""
     centre = tris.mean(axis=1)
-    radius = np.linalg.norm(tris - centre[:, None], axis=2).max(axis=1)
+    radius = norm_rows(tris - centre[:, None]).max(axis=1)
     for s in range(0, len(flat), chunk):
         f, t = flat[s:s + chunk], tri[s:s + chunk]
         p = np.array(spec.origin) + spec.cell * np.stack(np.unravel_index(f, spec.shape), axis=1)
-        near = np.linalg.norm(p - centre[t], axis=1) - radius[t] < best[f]
+        near = norm_rows(p - centre[t]) - radius[t] < best[f]
         f, t, p = f[near], t[near], p[near]
         d = point_triangle_distance(p, tris[t, 0], tris[t, 1], tris[t, 2])
         order = np.lexsort((t, d, f))  # per point: the smallest distance, then the lowest id

@@ -6,6 +6,8 @@ from __future__ import annotations
 import bisect
 import math
 
+from .exact import sin_cos
+
 
 def keyframe_speed(keys) -> float:
     """The fastest a keyframe schedule ((t, value), ...) moves [m/s]; values are coordinates or
@@ -38,7 +40,7 @@ def wall_position(pusher, t: float) -> float:
     """Wall coordinate [m] at time t [s]: keyframes interpolate linearly, or a sine about `rest`."""
     if pusher.oscillate is not None:
         o = pusher.oscillate
-        return o.rest + o.amplitude * math.sin(2.0 * math.pi * t / o.period)
+        return o.rest + o.amplitude * sin_cos(2.0 * math.pi * t / o.period)[0]
     xa, xb, f = keyframe_segment(pusher.keyframes, pusher.repeat, t)
     return xa + (xb - xa) * f
 

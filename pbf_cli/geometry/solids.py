@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import SceneError
+from .exact import apply, closed_surface, compose, norm_rows, sin_cos
 from .mesh_query import mesh_distance, mesh_inside  # noqa: F401 - mesh_inside re-exported
 
 if TYPE_CHECKING:  # annotations only: geometry sits below the scene package
@@ -34,16 +35,15 @@ SDF_CELL = 0.5  # grid cell of a signed distance field, in particle spacings
 def rotation(dim: int, rotate) -> np.ndarray:
     """Degrees about x, then y, then z (3D); one angle about z (2D)."""
     if dim == 2:
-        a = math.radians(rotate[0])
-        return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        s, c = sin_cos(math.radians(rotate[0]))
+        return np.array([[c, -s], [s, c]])
     out = np.eye(3)
     for axis, deg in enumerate(rotate):
-        a = math.radians(deg)
-        c, s = math.cos(a), math.sin(a)
+        s, c = sin_cos(math.radians(deg))
         i, j = [(1, 2), (2, 0), (0, 1)][axis]
         r = np.eye(3)
         r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-        out = r @ out
+        out = compose(r, out)
     return out
 
 
@@ -64,7 +64,7 @@ def _read_mesh(path: str, sha256: str) -> tuple[np.ndarray, np.ndarray, bool]:
         raise ValueError("no triangles in it (an empty mesh, or not a mesh file)")
     if not np.isfinite(vertices).all():
         raise ValueError("the mesh has NaN or infinite vertex coordinates")
-    closed = bool(trimesh.Trimesh(vertices, faces, process=True).is_watertight)
+    closed = closed_surface(faces, vertices)
     return vertices, faces, closed
 
 
@@ -98,12 +98,12 @@ class Solid:
         """Exact for primitives; meshes go through sdf_grid()."""
         p = np.asarray(p, dtype=np.float64)
         if self.kind == "box":
-            q = (p - self.translate) @ self.rot - self.centre  # R^T (p - T) - c
+            q = apply(p - self.translate, self.rot.T) - self.centre  # R^T (p - T) - c
             d = np.abs(q) - self.half
-            outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
+            outside = norm_rows(np.maximum(d, 0.0))
             return outside + np.minimum(d.max(axis=1), 0.0)
         if self.kind == "sphere":
-            return np.linalg.norm(p - self.centre, axis=1) - self.half[0]
+            return norm_rows(p - self.centre) - self.half[0]
         if self.kind == "polygon":
             return polygon_sdf(self.polygon, p)
         raise ValueError("a mesh has no analytic distance; use sdf_grid")
@@ -117,17 +117,17 @@ def build_solid(shape: Shape, dim: int, src: str, key: str, translate=None) -> S
     k = shape.kind
     if k == "box":
         lo, hi = np.asarray(shape.box_min) * scale, np.asarray(shape.box_max) * scale
-        corners = np.array(list(itertools.product(*zip(lo, hi)))) @ rot.T + t
+        corners = apply(np.array(list(itertools.product(*zip(lo, hi)))), rot) + t
         return Solid(dim, k, corners.min(0), corners.max(0), rot, (lo + hi) / 2, (hi - lo) / 2, t)
     if k in ("sphere", "circle"):
         if not np.allclose(scale, scale[0], rtol=1e-12, atol=0.0):
             raise SceneError(src, f"{key}.scale", f"a {k} needs one uniform scale, got "
                                                   f"{list(shape.scale)}")
-        c = rot @ (np.asarray(shape.centre) * scale) + t
+        c = apply(np.asarray(shape.centre) * scale, rot) + t
         r = shape.radius * scale[0]
         return Solid(dim, "sphere", c - r, c + r, rot, c, np.array([r]), t)
     if k == "polygon":
-        pts = (np.asarray(shape.polygon) * scale) @ rot.T + t
+        pts = apply(np.asarray(shape.polygon) * scale, rot) + t
         return Solid(dim, k, pts.min(0), pts.max(0), rot, np.zeros(dim), np.zeros(dim), t,
                      polygon=pts)
     path = Path(shape.mesh_path)
@@ -135,9 +135,9 @@ def build_solid(shape: Shape, dim: int, src: str, key: str, translate=None) -> S
         vertices, faces, closed = _read_mesh(str(path), shape.mesh_sha256)
     except ValueError as e:
         raise SceneError(src, f"{key}.mesh", f"{shape.mesh}: {e}") from None
-    world = (vertices * scale) @ rot.T + t
+    world = apply(vertices * scale, rot) + t
     tris = world[faces]
-    area = np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
+    area = norm_rows(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]))
     tris = tris[area > 0.0]
     if len(tris) == 0:
         raise SceneError(src, f"{key}.mesh", f"{shape.mesh}: every triangle has zero area")
@@ -156,7 +156,8 @@ def polygon_sdf(poly: np.ndarray, p: np.ndarray) -> np.ndarray:
         ex, ey = bx - ax, by - ay
         px, py = p[:, 0] - ax, p[:, 1] - ay
         u = np.clip((px * ex + py * ey) / (ex * ex + ey * ey), 0.0, 1.0)
-        best = np.minimum(best, np.hypot(px - u * ex, py - u * ey))
+        qx, qy = px - u * ex, py - u * ey
+        best = np.minimum(best, np.sqrt(qx * qx + qy * qy))
         crosses = (ay > p[:, 1]) != (by > p[:, 1])
         with np.errstate(divide="ignore", invalid="ignore"):
             xc = ax + (p[:, 1] - ay) * ex / (by - ay)
@@ -206,7 +207,7 @@ def sdf_grid(solid: Solid, spacing: float, h: float) -> tuple[GridSpec, np.ndarr
         d = solid.signed_distance(pts)
     d = np.clip(d, -spec.reach, spec.reach).reshape(spec.shape)
     grad = np.stack(np.gradient(d, spec.cell), axis=-1).reshape(-1, len(spec.shape))
-    norm = np.linalg.norm(grad, axis=1, keepdims=True)
+    norm = norm_rows(grad)[:, None]
     grad = np.where(norm > 1e-9, grad / np.maximum(norm, 1e-30), 0.0)
     return spec, np.column_stack([d.reshape(-1), grad]).astype(np.float32)
 
@@ -218,11 +219,13 @@ def surface_ply(solid: Solid, segments: int = 48) -> bytes:
     import trimesh
 
     if solid.kind == "mesh":
-        mesh = trimesh.Trimesh(solid.triangles.reshape(-1, 3),
-                               np.arange(3 * len(solid.triangles)).reshape(-1, 3), process=True)
+        # corners merged where exactly equal (trimesh's merge rounds, and read differently
+        # under an emulated CPU: docs/portability.md)
+        corners, index = np.unique(solid.triangles.reshape(-1, 3), axis=0, return_inverse=True)
+        mesh = trimesh.Trimesh(corners, np.asarray(index).reshape(-1, 3), process=False)
     elif solid.dim == 3 and solid.kind == "box":
         box = trimesh.creation.box(extents=2 * solid.half)
-        v = (box.vertices + solid.centre) @ solid.rot.T + solid.translate
+        v = apply(box.vertices + solid.centre, solid.rot) + solid.translate
         mesh = trimesh.Trimesh(v, box.faces, process=False)
     elif solid.dim == 3:
         ball = trimesh.creation.icosphere(subdivisions=3, radius=float(solid.half[0]))
@@ -238,9 +241,9 @@ def _outline(solid: Solid, segments: int) -> np.ndarray:
     if solid.kind == "box":
         c, e = solid.centre, solid.half
         local = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * e + c
-        return local @ solid.rot.T + solid.translate
-    a = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
-    return solid.centre + solid.half[0] * np.column_stack([np.cos(a), np.sin(a)])
+        return apply(local, solid.rot) + solid.translate
+    sin, cos = sin_cos(np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False))
+    return solid.centre + solid.half[0] * np.column_stack([cos, sin])
 
 
 def _extruded_outline(pts: np.ndarray):

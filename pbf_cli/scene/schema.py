@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.metadata
 import json
 import math
 from dataclasses import dataclass
 from typing import Any
 
 from ..geometry.motion import keyframe_segment
-from ..solver.model import AUTO_CFL
+from ..solver.model import AUTO_CFL, NUMERICS
 
 WALLS = ("x-", "x+", "y-", "y+", "z-", "z+")
 MAX_FRAMES = 10_000_000  # the largest scene.frames (and frame number anywhere)
@@ -162,6 +163,13 @@ def coarse_by_default(dim: int, has_obstacles: bool) -> bool:
     return dim == 3 and not has_obstacles
 
 
+def _taichi_release() -> str:
+    try:
+        return importlib.metadata.version("taichi")
+    except importlib.metadata.PackageNotFoundError:
+        return "none"
+
+
 def _cfl_text(cfl) -> str:
     return cfl if isinstance(cfl, str) else f"{cfl:g}"
 
@@ -196,7 +204,7 @@ class Solver:
     # max speed * dt / spacing; "auto" = model.resolve_cfl(); None = fixed substeps
     cfl: float | str | None = DEFAULT_CFL
     max_substeps: int = 256  # per frame; a frame that needs more fails (exit 1)
-    guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/guard.py)
+    guard: bool = True  # stop a run whose frames leave the stability bounds (pbf_cli/sim/guard.py)
     tensile: Tensile | None = None
     viscosity: Viscosity | None = None
     vorticity: Vorticity | None = None
@@ -323,7 +331,8 @@ class Scene:
     def physics_hash(self) -> str:
         """SHA-256 of every resolved key except scene.frames (extending a run keeps its hash),
         scene.name (a label, not physics: a renamed scene still resumes) and
-        output.checkpoint_every (it changes no byte of the output), so --resume can trust it."""
+        output.checkpoint_every (it changes no byte of the output), plus the solver's arithmetic
+        revision and Taichi's release (the code that makes the bytes), so --resume can trust it."""
         d = self.to_dict()
         d["scene"].pop("frames")
         d["scene"].pop("name")
@@ -332,6 +341,9 @@ class Scene:
             # The coarse correction's second level (solver/pbf.py, TWO_LEVEL_FROM) changed what
             # the key runs in 1cbae82's scenes: a run it started must not be resumed by this one.
             d["solver"]["coarse_revision"] = COARSE_REVISION
+        # The code that turns the scene into bytes: the solver's arithmetic and Taichi's
+        # release (its code generation), without importing Taichi.
+        d["numerics"] = {"revision": NUMERICS, "taichi": _taichi_release()}
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

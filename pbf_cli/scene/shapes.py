@@ -1,6 +1,6 @@
 """Scene shapes: the `[[obstacle]]` tables and the shaped `[[fluid.block]]`s (sphere, circle,
-polygon, mesh with scale, rotate, translate), read with scene.py's checked tables. The mesh
-file itself is read (and refused with its key) by geometry.py; here its bytes are hashed, so
+polygon, mesh with scale, rotate, translate), read with table.py's checked tables. The mesh
+file itself is read (and refused with its key) by geometry/solids.py; here its bytes are hashed, so
 that a changed mesh changes the scene's identity.
 """
 

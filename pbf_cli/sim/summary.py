@@ -61,7 +61,7 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
         f"substeps:    {substeps}",
         f"iterations:  {iterations}",
         f"terms:       {', '.join(terms) if terms else 'none (density constraint and walls only)'}",
-        f"guard:       {'on (pbf_cli/guard.py bounds)' if s.guard else 'off (solver.guard = false)'}",
+        f"guard:       {'on (pbf_cli/sim/guard.py bounds)' if s.guard else 'off (solver.guard = false)'}",
         f"memory:      about {memory / 2**20:.0f} MiB",
     ]
     if scene.obstacles:

@@ -18,6 +18,10 @@ import numpy as np
 from .tuning import AUTO_CFL, AUTO_CFL_LARGE, TWO_LEVEL_FROM  # noqa: F401
 
 WALL_TABLE_SIZE = 1024
+# The solver's arithmetic, in every scene's identity hash: bumped when a release changes the
+# frames of scenes that did not change (3: strict IEEE kernels and fixed-point pair sums, the
+# same bytes on every x86-64 CPU; issue 23), so --resume refuses a run an earlier one started.
+NUMERICS = 3
 
 
 CELL_RADII = 2  # the coarse correction's cell edge, in kernel radii h (solver/coarse.py)

@@ -52,7 +52,7 @@ class PairLoop:
         vectorises it (slots past the count are masked by `live`, grad W is zero there and for
         coincident pairs). With `units` (one per component of acc: its natural scale), the sum
         is taken in fixed point, FIXED_BITS bits below each unit (terms clamped if `clamp`): integer sums are order-free,
-        so LLVM vectorises the loop in strict IEEE arithmetic (backend.py, "portable") and the
+        so LLVM vectorises the loop in strict IEEE arithmetic (sim/backend.py, "portable") and the
         result is the same whatever the vector width; without, the float sum runs in slot
         order (scalar: the order is the source's). Coincident pairs have no gradient
         direction; they are rare and, when `ties`, a scalar loop afterwards adds them with a
