@@ -10,17 +10,17 @@ missing (Debian: apt-get install qemu-user).
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
-from tests.tiny_scenes import to_toml
+from tiny_scenes import to_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 QEMU = shutil.which("qemu-x86_64")
@@ -86,32 +86,29 @@ def run_frames(scene: Path, out: Path, cpu: str | None, frames: str) -> list[str
 
 
 SCENES = {"levers_3d": (LEVERS_3D, "2"), "obstacles_3d": (OBSTACLES_3D, "1")}
-# The suite's pairs (both emulated runs at once on 2 cores, ~2.5 minutes); PBF_PORTABLE_ALL=1
-# (.ci/run) runs every scene under every CPU.
+# The suite's pairs cover both CPUs and every feature (each emulated run ~2.5 minutes on a quiet
+# 2-core machine, one per pytest worker); PBF_PORTABLE_ALL=1 (.ci/run) runs every scene under
+# every CPU.
 PAIRS = ([(s, c) for s in SCENES for c in CPUS] if os.environ.get("PBF_PORTABLE_ALL")
          else [("levers_3d", "Nehalem"), ("obstacles_3d", "Haswell")])
 
 
+@functools.lru_cache(maxsize=None)
+def native_sums(name: str, folder: str) -> tuple[str, ...]:
+    """The native run's checksums, once per scene and worker."""
+    scene, frames = SCENES[name]
+    path = Path(folder) / f"{name}.toml"
+    path.write_text(to_toml(scene))
+    return tuple(run_frames(path, Path(folder) / f"{name}-native", None, frames))
+
+
 @pytest.mark.skipif(QEMU is None, reason="qemu-x86_64 not installed (apt-get install qemu-user)")
-def test_frames_identical_on_other_cpus(tmp_path):
-    paths = {}
-    for name, (scene, _) in SCENES.items():
-        paths[name] = tmp_path / f"{name}.toml"
-        paths[name].write_text(to_toml(scene))
-    jobs = [(name, None) for name in SCENES] + PAIRS
-    with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(lambda job: run_or_fail(
-            paths[job[0]], tmp_path / f"{job[0]}-{job[1] or 'native'}", job[1],
-            SCENES[job[0]][1]), jobs))
-    got = dict(zip(jobs, results))
-    for name, cpu in PAIRS:
-        assert got[(name, None)][0].endswith("frame_0000.ply"), got[(name, None)][0][:300]
-        assert got[(name, cpu)] == got[(name, None)], \
-            f"{name}: -cpu {cpu} differs from native: {got[(name, cpu)][0][:300]}"
-
-
-def run_or_fail(path, out, cpu, frames):
-    try:
-        return run_frames(path, out, cpu, frames)
-    except AssertionError as e:
-        return [f"failed: {e}"]
+@pytest.mark.parametrize("name, cpu", PAIRS)
+def test_frames_identical_on_another_cpu(name, cpu, tmp_path, tmp_path_factory):
+    native = native_sums(name, str(tmp_path_factory.getbasetemp()))
+    assert native[0].endswith("frame_0000.ply") and len(native) == int(SCENES[name][1]) + 1
+    scene, frames = SCENES[name]
+    path = tmp_path / f"{name}.toml"
+    path.write_text(to_toml(scene))
+    assert tuple(run_frames(path, tmp_path / cpu, cpu, frames)) == native, \
+        f"{name}: -cpu {cpu} differs from native"
