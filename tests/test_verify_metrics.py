@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from pbf_cli.io.verify import compare_metrics, compare_runs
+from pbf_cli.io.verify import compare_runs
+from pbf_cli.io.verify_metrics import compare_metrics
 
 from batch_helpers import pbf
 

@@ -166,7 +166,8 @@ def verify(directory, against, tolerance, metrics):
     Without --against: every listed frame exists and matches its SHA-256, none is missing or
     extra. Exit 0 all match, 1 a mismatch (one line per bad frame), 2 bad input.
     """
-    from ..io.verify import VerifyError, compare_metrics, compare_runs, verify_dir
+    from ..io.verify import VerifyError, compare_runs, verify_dir
+    from ..io.verify_metrics import compare_metrics
 
     if (tolerance is not None or metrics) and against is None:
         raise BadInput(f"{'--metrics' if metrics else '--tolerance'} needs --against")
