@@ -274,8 +274,10 @@ def _json_lines(text):
 
 
 def blow_up_scene(path):
-    """PLAIN_2D scaled up 1e19 times: its kernel terms overflow float32 in the first frame."""
-    s = 1e19
+    """PLAIN_2D scaled up 1e25 times: a pair's squared distance overflows float32 in the first
+    frame. (At 1e19, what the earlier arithmetic overflowed, the fixed-point sums stay finite
+    and the particles cannot move: a position's ulp is larger than a substep's move.)"""
+    s = 1e25
     return write_scene(path, PLAIN_2D, **{
         "scene.frames": 6, "domain.max": [0.4 * s, 0.5 * s], "fluid.spacing": 0.02 * s,
         "fluid.block": [{"min": [0.0, 0.0], "max": [0.4 * s, 0.1 * s]}]})
