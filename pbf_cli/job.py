@@ -252,11 +252,9 @@ class Job:
                              "time": round(index * sim.frame_dt, 12), "sha256": sha,
                              "wall_seconds": round(now - frame_start[0], 6), **stats}
                     if obstacles:
-                        from .io.obstacles import frame_translations
+                        from .io.obstacles import frame_poses
 
-                        moved = frame_translations(scene, index * sim.frame_dt)
-                        if moved:
-                            entry["obstacle_translation"] = moved
+                        entry.update(frame_poses(scene, index * sim.frame_dt))
                     if self.after_write is not None:
                         try:
                             entry.update(self.after_write(entry, manifest.data))

@@ -276,6 +276,95 @@ def obstacle_shifts(scene, t: float) -> np.ndarray:
                      for o in scene.obstacles], dtype=np.float64).reshape(-1, scene.dim)
 
 
+def obstacle_poses(scene, t: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """(shifts (K, dim), rotations (K, dim, dim) or None when no obstacle turns): each obstacle
+    at time t is rotation @ x + shift of itself at t = 0 (the solver's boundary takes these)."""
+    shifts = obstacle_shifts(scene, t)
+    if not any(o.turning for o in scene.obstacles):
+        return shifts, None
+    rots = np.broadcast_to(np.eye(scene.dim), (len(scene.obstacles), scene.dim, scene.dim)).copy()
+    for k, o in enumerate(scene.obstacles):
+        if o.turning:
+            r, shift = o.pose(t)
+            rots[k], shifts[k] = r, shift
+    return shifts, rots
+
+
+def solid_points(solid: Solid) -> tuple[np.ndarray, float]:
+    """(points, pad): the solid lies within pad of the convex hull of the points (world, t = 0)."""
+    if solid.kind == "sphere":
+        return solid.centre[None, :], float(solid.half[0])
+    if solid.kind == "box":
+        corners = np.array(list(itertools.product(*zip(solid.centre - solid.half,
+                                                       solid.centre + solid.half))))
+        return corners @ solid.rot.T + solid.translate, 0.0
+    if solid.kind == "polygon":
+        return solid.polygon, 0.0
+    return solid.triangles.reshape(-1, solid.dim), 0.0
+
+
+def _turning_keys(o) -> list[float]:
+    """The times at which a keyframed turn is sampled: each key and 16 steps between."""
+    times = [k[0] for k in o.keyframes]
+    return sorted({ta + (tb - ta) * i / 16 for ta, tb in zip(times, times[1:])
+                   for i in range(16)} | set(times))
+
+
+def swept_bounds(o, solid: Solid) -> tuple[list[float], list[float]]:
+    """(lo, hi) the turning obstacle `o` reaches over its motion: exact for a constant angular
+    velocity (each hull point's circle about the axis, then the translation's extremes); for
+    keyframed turns its bounds at each key and 16 poses between (slerp stays near its chord)."""
+    pts, pad = solid_points(solid)
+    if o.angular_velocity:
+        p = np.asarray(o.pivot, dtype=np.float64)
+        rel = pts - p
+        if solid.dim == 2:
+            r = np.linalg.norm(rel, axis=1)
+            lo, hi = p - r.max() - pad, p + r.max() + pad
+        else:
+            k = np.asarray(o.angular_velocity, dtype=np.float64)
+            k = k / np.linalg.norm(k)
+            along = rel @ k
+            centre = p + along[:, None] * k
+            rho = np.linalg.norm(rel - along[:, None] * k, axis=1)
+            reach = rho[:, None] * np.sqrt(np.maximum(1.0 - k * k, 0.0))[None, :]
+            lo, hi = (centre - reach).min(0) - pad, (centre + reach).max(0) + pad
+        shifts = np.array([np.subtract(k[1], o.translation(0.0)) for k in o.keyframes]
+                          or [np.zeros(solid.dim)])
+        return list(lo + shifts.min(0)), list(hi + shifts.max(0))
+    lo, hi = np.full(solid.dim, np.inf), np.full(solid.dim, -np.inf)
+    for t in _turning_keys(o):
+        r, shift = o.pose(t)
+        moved = pts @ np.asarray(r).T + np.asarray(shift)
+        lo, hi = np.minimum(lo, moved.min(0) - pad), np.maximum(hi, moved.max(0) + pad)
+    return list(lo), list(hi)
+
+
+def obstacle_speed(o, solid: Solid) -> float:
+    """The fastest any point of obstacle `o` moves [m/s]: its translation's speed plus its
+    turn's rate times the farthest point from what it turns about (its tips)."""
+    from .motion import keyframe_speed, quat_angle, quat_from_euler
+
+    speed = keyframe_speed(o.translation_keys) if o.keyframes else 0.0
+    if not o.turning:
+        return speed
+    pts, pad = solid_points(solid)
+    if o.angular_velocity:
+        rate = float(np.linalg.norm(o.angular_velocity))
+        centre = o.pivot
+    else:
+        keys = o.keyframes
+        if solid.dim == 2:
+            angles = [math.radians(abs(b[2][0] - a[2][0])) for a, b in zip(keys, keys[1:])]
+        else:
+            angles = [quat_angle(quat_from_euler(a[2]), quat_from_euler(b[2]))
+                      for a, b in zip(keys, keys[1:])]
+        rate = max(g / (b[0] - a[0]) for g, a, b in zip(angles, keys, keys[1:]))
+        centre = o.translation(0.0)
+    arm = float(np.linalg.norm(pts - np.asarray(centre), axis=1).max()) + pad
+    return speed + rate * arm
+
+
 def obstacle_memory(scene, spacing: float, h: float) -> int:
     return sum(sdf_bytes(grid_spec(s, spacing, h)) for s in obstacle_solids(scene))
 
@@ -288,8 +377,16 @@ def describe_obstacles(scene, spacing: float, h: float) -> list[str]:
         what = (f"mesh {o.shape.mesh} ({solid.faces} triangles, "
                 f"{'closed' if solid.closed else 'NOT closed'})" if solid.kind == "mesh"
                 else o.shape.kind)
-        motion = (f", moving along {len(o.keyframes)} keyframes"
-                  + (" (repeating)" if o.repeat else "") if o.moving else ", static")
+        motion = ", static"
+        if o.moving and o.keyframes:
+            motion = (f", {'turning and ' if o.keyed_rotation and o.turning else ''}moving "
+                      f"along {len(o.keyframes)} keyframes" + (" (repeating)" if o.repeat else ""))
+        if o.angular_velocity and o.turning:
+            motion = ("" if motion == ", static" else motion) + \
+                (f", turning at {float(np.linalg.norm(o.angular_velocity)):g} rad/s about "
+                 f"[{', '.join(f'{x:g}' for x in o.pivot)}]")
+        if o.turning:
+            motion += f" (its tips up to {obstacle_speed(o, solid):.3g} m/s)"
         box = "[" + ", ".join(f"{x:g}" for x in solid.lo) + "] .. [" + \
             ", ".join(f"{x:g}" for x in solid.hi) + "] m"
         lines.append(f"obstacle:    {o.name}: {what}, bounds {box}{motion}; distance grid "

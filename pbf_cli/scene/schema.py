@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..geometry.motion import keyframe_segment
+from ..geometry.motion import keyframe_segment, obstacle_pose, obstacle_turn
 from ..solver.model import AUTO_CFL
 
 WALLS = ("x-", "x+", "y-", "y+", "z-", "z+")
@@ -72,23 +72,51 @@ class Block(Box):
 
 @dataclass(frozen=True)
 class Obstacle:
-    """A solid the fluid cannot enter; it may translate along keyframes (linear between)."""
+    """A solid the fluid cannot enter. It may translate along keyframes (linear between) and
+    turn: by a rotation in every keyframe (slerp between; 2D: the angle, linear) or at a
+    constant angular velocity about a pivot."""
 
     name: str
     shape: Shape
-    keyframes: tuple[tuple[float, tuple[float, ...]], ...] = ()  # ((t s, translation m), ...)
+    # ((t s, translation m), ...), or ((t s, translation m, rotation degrees as `rotate`), ...)
+    keyframes: tuple[tuple, ...] = ()
     repeat: bool = False  # loop the keyframe schedule
+    angular_velocity: tuple[float, ...] = ()  # [rad/s] 3D: axis x rate; 2D: (rate,) about z
+    pivot: tuple[float, ...] = ()  # [m] the point (at t = 0) it turns about; moves with it
+
+    @property
+    def keyed_rotation(self) -> bool:
+        """Whether the keyframes carry a rotation (the shape's `rotate` is keyframe 0's)."""
+        return bool(self.keyframes) and len(self.keyframes[0]) == 3
+
+    @property
+    def turning(self) -> bool:
+        if self.keyed_rotation:
+            return len({k[2] for k in self.keyframes}) > 1
+        return any(w != 0.0 for w in self.angular_velocity)
 
     @property
     def moving(self) -> bool:
-        return len({k[1] for k in self.keyframes}) > 1
+        return len({k[1] for k in self.keyframes}) > 1 or self.turning
+
+    @property
+    def translation_keys(self) -> tuple[tuple[float, tuple[float, ...]], ...]:
+        return tuple((k[0], k[1]) for k in self.keyframes)
 
     def translation(self, t: float) -> tuple[float, ...]:
         """The translation [m] at time t [s] (the shape's own translate when not keyframed)."""
         if not self.keyframes:
             return self.shape.translate
-        xa, xb, f = keyframe_segment(self.keyframes, self.repeat, t)
+        xa, xb, f = keyframe_segment(self.translation_keys, self.repeat, t)
         return tuple(a + (b - a) * f for a, b in zip(xa, xb))
+
+    def turn(self, t: float) -> tuple[float, float, float, float]:
+        """The rotation from t = 0 to t, a unit quaternion (w, x, y, z); 2D: about z."""
+        return obstacle_turn(self, t)
+
+    def pose(self, t: float) -> tuple[tuple[tuple[float, ...], ...], tuple[float, ...]]:
+        """(R, T): the obstacle at time t is R x + T of itself at t = 0 (R's rows, dim x dim)."""
+        return obstacle_pose(self, t)
 
 
 @dataclass(frozen=True)
@@ -318,6 +346,9 @@ class Scene:
             del d["obstacles"]
         for o in d.get("obstacles", ()):
             del o["shape"]["mesh_path"]  # the mesh's SHA-256 is its identity, not where it is
+            for key in ("angular_velocity", "pivot"):  # absent = not turning: same hashes
+                if not o[key]:
+                    del o[key]
         return d
 
     def physics_hash(self) -> str:

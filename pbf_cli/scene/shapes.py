@@ -126,37 +126,89 @@ def parse_obstacles(root: _Table, src: str, dim: int, domain: Box) -> tuple[Obst
         if has_keys and t.has("translate"):
             raise t.error("translate", "give translate or keyframes (the translation over "
                                        "time), not both")
+        has_rotate = t.has("rotate")
         shape = _shape(t, src, dim, _OBSTACLE_SHAPES[dim], translate=not has_keys)
-        keyframes: tuple = ()
-        if has_keys:
-            raw_k = t.raw("keyframes")
-            if not isinstance(raw_k, list) or not raw_k:
-                raise t.error("keyframes", "expected a list of [time s, [translation m]] pairs")
-            pts = []
-            for k, p in enumerate(raw_k):
-                if not isinstance(p, list) or len(p) != 2 or not isinstance(p[1], list) \
-                        or len(p[1]) != dim:
-                    raise t.error(f"keyframes[{k}]", f"expected [time s, [{dim} numbers]]")
-                time_k = _number(t, f"keyframes[{k}][0]", p[0])
-                vec = tuple(_number(t, f"keyframes[{k}][1][{a}]", x) for a, x in enumerate(p[1]))
-                if k == 0 and time_k < 0:
-                    raise t.error("keyframes[0]", f"expected a time >= 0, got {time_k}")
-                if k > 0 and not time_k > pts[-1][0]:
-                    raise t.error(f"keyframes[{k}]", f"expected keyframe times to increase, "
-                                                     f"got {time_k} after {pts[-1][0]}")
-                pts.append((time_k, vec))
-            keyframes = tuple(pts)
+        keyframes = _keyframes(t, dim) if has_keys else ()
+        if keyframes:
             shape = dataclasses.replace(shape, translate=keyframes[0][1])
+            if len(keyframes[0]) == 3:
+                if has_rotate:
+                    raise t.error("rotate", "give rotate or a rotation in every keyframe, "
+                                            "not both")
+                shape = dataclasses.replace(shape, rotate=keyframes[0][2])
         repeat = t.bool("repeat", False)
+        spin, pivot = _spin(t, dim, keyframes)
         t.done()
-        lo, hi, _ = _solid_bounds(shape, dim, src, t.path)
-        for _, vec in keyframes or ((0.0, shape.translate),):
+        obstacle = Obstacle(name, shape, keyframes, repeat, spin, pivot)
+        lo, hi, solid = _solid_bounds(shape, dim, src, t.path)
+        if obstacle.turning:
+            from ..geometry.solids import swept_bounds
+
+            lo, hi = swept_bounds(obstacle, solid)
+            _inside_domain(t, "angular_velocity" if spin else "keyframes", lo, hi, domain,
+                           "the turning obstacle")
+        for _, vec, *_ in () if obstacle.turning else keyframes or ((0.0, shape.translate),):
             shift = [v - s for v, s in zip(vec, shape.translate)]
             _inside_domain(t, "keyframes" if keyframes else _shape_key(shape),
                            [a + s for a, s in zip(lo, shift)], [b + s for b, s in zip(hi, shift)],
                            domain, "the obstacle")
-        out.append(Obstacle(name, shape, keyframes, repeat))
+        out.append(obstacle)
     return tuple(out)
+
+
+def _keyframes(t: _Table, dim: int) -> tuple:
+    """[[t, [translation]], ...] or [[t, [translation], rotation], ...] (rotation: degrees
+    about x, y, z as `rotate`; 2D: one angle), times increasing."""
+    raw_k = t.raw("keyframes")
+    what = (f"[time s, [{dim} numbers]] or [time s, [{dim} numbers], "
+            + ("[3 angles deg]]" if dim == 3 else "angle deg]"))
+    if not isinstance(raw_k, list) or not raw_k:
+        raise t.error("keyframes", f"expected a list of keyframes {what}")
+    pts: list[tuple] = []
+    for k, p in enumerate(raw_k):
+        if not isinstance(p, list) or len(p) not in (2, 3) or not isinstance(p[1], list) \
+                or len(p[1]) != dim:
+            raise t.error(f"keyframes[{k}]", f"expected {what}")
+        if pts and len(p) != len(pts[0]):
+            raise t.error(f"keyframes[{k}]", "expected a rotation in every keyframe or in none")
+        time_k = _number(t, f"keyframes[{k}][0]", p[0])
+        vec = tuple(_number(t, f"keyframes[{k}][1][{a}]", x) for a, x in enumerate(p[1]))
+        if k == 0 and time_k < 0:
+            raise t.error("keyframes[0]", f"expected a time >= 0, got {time_k}")
+        if k > 0 and not time_k > pts[-1][0]:
+            raise t.error(f"keyframes[{k}]", f"expected keyframe times to increase, "
+                                             f"got {time_k} after {pts[-1][0]}")
+        if len(p) == 2:
+            pts.append((time_k, vec))
+            continue
+        r = p[2]
+        if dim == 3:
+            if not isinstance(r, list) or len(r) != 3:
+                raise t.error(f"keyframes[{k}][2]", "expected a rotation [rx, ry, rz] in degrees")
+            rot = tuple(_number(t, f"keyframes[{k}][2][{a}]", x) for a, x in enumerate(r))
+        else:
+            rot = (_number(t, f"keyframes[{k}][2]", r),)
+        pts.append((time_k, vec, rot))
+    return tuple(pts)
+
+
+def _spin(t: _Table, dim: int, keyframes) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(angular_velocity rad/s, pivot m): a constant turn about a pivot, or () and ()."""
+    if not t.has("angular_velocity"):
+        if t.has("pivot"):
+            raise t.error("pivot", "a pivot is what angular_velocity turns about: give "
+                                   "angular_velocity too, or remove it")
+        return (), ()
+    if keyframes and len(keyframes[0]) == 3:
+        raise t.error("angular_velocity", "give angular_velocity or a rotation in every "
+                                          "keyframe, not both")
+    spin = t.vector("angular_velocity", 3) if dim == 3 else (t.float("angular_velocity"),)
+    if not any(spin):
+        return spin, t.vector("pivot", dim, default=())
+    if not t.has("pivot"):
+        raise t.error("pivot", f"missing: angular_velocity turns the obstacle about a pivot, "
+                               f"expected a list of {dim} numbers [m]")
+    return spin, t.vector("pivot", dim)
 
 
 def _shape_key(shape: Shape) -> str:

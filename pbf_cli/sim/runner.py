@@ -31,9 +31,16 @@ LOWER_RATIO = 0.25  # ... and halve below this fraction of it
 
 
 def moving_speed(scene: Scene) -> float:
-    """The fastest any boundary moves [m/s]: the pusher's wall or a keyframed obstacle."""
+    """The fastest any boundary moves [m/s]: the pusher's wall or a keyframed obstacle (a
+    turning one: its translation plus its tips' speed about what it turns about)."""
     speeds = [pusher_speed(scene.pusher)] if scene.pusher is not None else []
-    return max(speeds + [keyframe_speed(o.keyframes) for o in scene.obstacles], default=0.0)
+    speeds += [keyframe_speed(o.keyframes) for o in scene.obstacles if not o.turning]
+    if any(o.turning for o in scene.obstacles):
+        from ..geometry.solids import obstacle_solids, obstacle_speed
+
+        speeds += [obstacle_speed(o, solid) for o, solid in
+                   zip(scene.obstacles, obstacle_solids(scene)) if o.turning]
+    return max(speeds, default=0.0)
 
 
 class SimulationError(RuntimeError):
@@ -126,7 +133,8 @@ class Simulation:
         lo, hi = self._local(scene.domain.min), self._local(scene.domain.max)
         self.solver = PBFSolver(self.model, self.n, s.gravity, lo, hi,
                                 terms_for(scene), seed=scene.scene.seed,
-                                boundary_jitter=s.boundary_jitter, obstacles=obstacles)
+                                boundary_jitter=s.boundary_jitter, obstacles=obstacles,
+                                turning=[o.turning for o in scene.obstacles])
         self.solver.set_state(positions - self.origin, velocities)
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
@@ -153,11 +161,12 @@ class Simulation:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
         self.solver.set_walls(self._local(lo), self._local(hi))
         if self.scene.obstacles:
-            from ..geometry.solids import obstacle_shifts
+            from ..geometry.solids import obstacle_poses
 
-            self.solver.boundary.set_obstacle_shifts(
-                obstacle_shifts(self.scene, t if t_from is None else t_from),
-                obstacle_shifts(self.scene, t))
+            (start, r_start), (end, r_end) = (obstacle_poses(self.scene, t if t_from is None
+                                                             else t_from),
+                                              obstacle_poses(self.scene, t))
+            self.solver.boundary.set_obstacle_shifts(start, end, r_start, r_end)
 
     def _local(self, world) -> list[float]:
         return [float(x - o) for x, o in zip(world, self.origin)]

@@ -12,14 +12,18 @@ lateral lattice as a function of the distance to the wall (model.wall_tables), w
 corners by inclusion-exclusion; a particle's centre is kept half a spacing off each wall, where
 that lattice puts it.
 
-Obstacles are signed distance fields on grids (geometry.sdf_grid, in world axes at t = 0; a
-moving obstacle only translates, so its field is looked up at x - shift(t)). Locally an
+Obstacles are signed distance fields on grids (geometry.sdf_grid, in world axes at t = 0). The
+obstacle at time t is R(t) x + T(t) of itself at t = 0, so its field is looked up at
+R^T (x - T), and its gradient turned back by R; one that only translates (R = 1: every obstacle
+of a scene without a turning one) is looked up at x - T, the turn compiled out. Locally an
 obstacle's surface is treated as a wall: the same table gives its density and gradient at the
 distance d = sdf(x) along n = grad sdf, so fluid resting on an obstacle sits at rest density as
 on the tank floor; and positions are kept d >= half a spacing by a continuous test: the move
 from where the particle was (in the obstacle's frame at that time) to where it goes is sphere-
 traced through the field, and at the first contact only the motion into the surface is removed
 (the tangential part stays), so neither a thin obstacle nor a fast one is tunnelled through.
+All of that happens in the obstacle's own frame, so fluid in contact leaves with the normal
+part of the solid's velocity there (omega x r + v): free slip, as on the walls.
 With no obstacle all of this compiles out (ti.static). Knows nothing of files: it receives
 numbers and arrays.
 """
@@ -40,9 +44,10 @@ MARCH_STEPS = 16  # sphere-tracing steps per obstacle and move (then it stops wh
 @ti.data_oriented
 class Boundary:
     def __init__(self, model: Model, domain_min, domain_max, seed: int = 0,
-                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=()):
+                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=(), turning=()):
         """obstacles: (origin, cell, shape, values) per obstacle, values (points, dim + 1):
-        signed distance and unit outward gradient on the grid (C order)."""
+        signed distance and unit outward gradient on the grid (C order); turning: per
+        obstacle, whether it turns (else it only translates); none = none turns."""
         dim = model.dim
         self.dim = dim
         self.h, self.spacing = float(model.h), float(model.spacing)
@@ -77,17 +82,31 @@ class Boundary:
             self.sdf.from_numpy(np.ascontiguousarray(np.concatenate(values), dtype=np.float32))
             self.shift = ti.Vector.field(dim, ti.f32, self.n_obstacles)  # now (end of substep)
             self.shift_from = ti.Vector.field(dim, ti.f32, self.n_obstacles)  # substep start
+            self.turning = tuple(bool(x) for x in turning) or (False,) * self.n_obstacles
+            if any(self.turning):
+                self.rot = ti.Matrix.field(dim, dim, ti.f32, self.n_obstacles)  # R now
+                self.rot_from = ti.Matrix.field(dim, dim, ti.f32, self.n_obstacles)
             self._shifts = None
             self.set_obstacle_shifts(np.zeros((self.n_obstacles, dim)),
                                      np.zeros((self.n_obstacles, dim)))
 
-    def set_obstacle_shifts(self, start, end) -> None:
-        """Translations (from t = 0) of the obstacles at the substep's start and end."""
-        key = (np.asarray(start, dtype=np.float32).tobytes(),
-               np.asarray(end, dtype=np.float32).tobytes())
+    def set_obstacle_shifts(self, start, end, rot_start=None, rot_end=None) -> None:
+        """Translations T (from t = 0) of the obstacles at the substep's start and end, and
+        where some turn, their rotations R (K, dim, dim; the obstacle is R x + T of itself at
+        t = 0; identity when not given)."""
+        if any(self.turning) and rot_start is None:
+            eye = np.broadcast_to(np.eye(self.dim), (self.n_obstacles, self.dim, self.dim))
+            rot_start = rot_end = eye
+        arrays = [np.asarray(a, dtype=np.float32) for a in (start, end)]
+        if any(self.turning):
+            arrays += [np.ascontiguousarray(r, dtype=np.float32) for r in (rot_start, rot_end)]
+        key = tuple(a.tobytes() for a in arrays)
         if self.n_obstacles and key != self._shifts:
-            self.shift_from.from_numpy(np.asarray(start, dtype=np.float32))
-            self.shift.from_numpy(np.asarray(end, dtype=np.float32))
+            self.shift_from.from_numpy(arrays[0])
+            self.shift.from_numpy(arrays[1])
+            if any(self.turning):
+                self.rot_from.from_numpy(arrays[2])
+                self.rot.from_numpy(arrays[3])
             self._shifts = key
 
     def set_walls(self, lo, hi) -> None:
@@ -115,9 +134,14 @@ class Boundary:
         x = self.project_into_box(x_to, pid, tick, iteration)
         if ti.static(self.n_obstacles > 0):
             for o in ti.static(range(self.n_obstacles)):
-                was = self.shift_from[o] if ti.static(start) else self.shift[o]
-                x = self.collide(o, x_from - was, x - self.shift[o], pid, tick,
-                                 iteration) + self.shift[o]
+                if ti.static(self.turning[o]):
+                    b = self.collide(o, self.into(o, x_from, start), self.into(o, x, False),
+                                     pid, tick, iteration)
+                    x = self.rot[o] @ b + self.shift[o]
+                else:
+                    was = self.shift_from[o] if ti.static(start) else self.shift[o]
+                    x = self.collide(o, x_from - was, x - self.shift[o], pid, tick,
+                                     iteration) + self.shift[o]
             x = self.project_into_box(x, pid, tick, iteration)  # never through a wall
         return x
 
@@ -229,6 +253,17 @@ class Boundary:
 
     # ------------------------------------------------------------------ obstacles
     @ti.func
+    def into(self, o: ti.template(), x, start: ti.template()):
+        """World x in turning obstacle o's t = 0 frame: R^T (x - T), now or at the substep's
+        start."""
+        p = x
+        if ti.static(start):
+            p = self.rot_from[o].transpose() @ (x - self.shift_from[o])
+        else:
+            p = self.rot[o].transpose() @ (x - self.shift[o])
+        return p
+
+    @ti.func
     def sample(self, o: ti.template(), p):
         """(signed distance, grad) of obstacle o at p in its t = 0 frame, (multi)linear in the
         grid; beyond the grid: the clamp distance (the field's reach), no gradient."""
@@ -272,10 +307,16 @@ class Boundary:
         density = 0.0
         grad = ti.Vector.zero(ti.f32, self.dim)
         for o in ti.static(range(self.n_obstacles)):
-            s = self.sample(o, x - self.shift[o])
+            s = ti.Vector.zero(ti.f32, self.dim + 1)
+            if ti.static(self.turning[o]):
+                s = self.sample(o, self.into(o, x, False))
+            else:
+                s = self.sample(o, x - self.shift[o])
             d = ti.max(s[0], 0.0)
             if d + 0.5 * self.spacing < self.h:
                 n = self.normal_of(s)
+                if ti.static(self.turning[o]):
+                    n = self.rot[o] @ n
                 for layer in ti.static(range(self.wall_layers)):
                     rho = d + (0.5 + layer) * self.spacing
                     if rho < self.h:

@@ -62,7 +62,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
     out. Parameters are the Model (model.py) and Terms; nothing here is global."""
 
     def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
-                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=()):
+                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=(), turning=()):
         dim = model.dim
         self.model, self.dim, self.n, self.terms = model, dim, n, terms
         self.h, self.spacing = float(model.h), float(model.spacing)
@@ -115,7 +115,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
                                   capacity=neighbour_capacity(model.rest_neighbours))
         self.boundary = Boundary(model, domain_min, domain_max, seed=seed,
                                  boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
-                                 obstacles=obstacles)
+                                 obstacles=obstacles, turning=turning)
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
