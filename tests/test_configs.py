@@ -16,7 +16,7 @@ from pbf_cli.scene.parse import load_scene
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d", "obstacle_3d", "fill_3d",
-         "dam_break_obstacle_3d"]
+         "dam_break_obstacle_3d", "paddle_3d"]
 
 
 def test_the_bundled_scenes_are_there():
@@ -39,6 +39,7 @@ EXPECTED = {  # name: (dimension, particles)
     "obstacle_3d": (3, 6000),
     "fill_3d": (3, None),
     "dam_break_obstacle_3d": (3, 9750),
+    "paddle_3d": (3, 6072),
 }
 
 
@@ -117,8 +118,9 @@ def test_bundled_scene_runs_two_frames(tmp_path, name):
     pos = np.column_stack([frame["x"], frame["y"], frame["z"]])[:, :sc.dim]
     assert len(pos) == manifest["particles"]
     assert np.isfinite(pos).all() and (pos >= lo - 1e-6).all() and (pos <= hi + 1e-6).all()
-    for solid in obstacle_solids(sc):  # nobody inside an obstacle
-        assert not solid.inside(pos).any()
+    for o, solid in zip(sc.obstacles, obstacle_solids(sc)):  # nobody inside an obstacle
+        r, shift = o.pose(manifest["frames"][-1]["time"])  # where it is then: R x0 + T
+        assert not solid.inside((pos - shift) @ np.asarray(r)).any()
 
 
 def test_obstacle_scenes_are_what_the_issue_asks():
@@ -134,3 +136,5 @@ def test_obstacle_scenes_are_what_the_issue_asks():
     assert (CONFIGS / rock.obstacles[0].shape.mesh).stat().st_size < 100_000  # kept small
     fill = load_scene(CONFIGS / "fill_3d.toml")
     assert fill.fluid.blocks[0].shape.kind == "mesh"
+    (wheel,) = load_scene(CONFIGS / "paddle_3d.toml").obstacles  # a paddle wheel that turns
+    assert wheel.shape.kind == "mesh" and wheel.turning and wheel.angular_velocity[2] != 0.0

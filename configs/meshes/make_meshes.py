@@ -5,7 +5,9 @@
 - rock.ply: a lumpy closed rock, 0.3 m across (an icosphere with its radius modulated by a few
   fixed harmonics), the obstacle of configs/obstacle_3d.toml;
 - torus.ply: a closed torus (major radius 0.12 m, minor 0.05 m), the fluid shape of
-  configs/fill_3d.toml.
+  configs/fill_3d.toml;
+- paddle_wheel.ply: four blades in a cross about the z axis (0.1625 m from the axis to a tip, a
+  blade 0.025 m thick and 0.3 m wide in z), the turning obstacle of configs/paddle_3d.toml.
 """
 
 from pathlib import Path
@@ -31,8 +33,27 @@ def torus() -> trimesh.Trimesh:
                                   minor_sections=16)
 
 
+def paddle_wheel(reach: float = 0.1625, thick: float = 0.025, width: float = 0.3) -> trimesh.Trimesh:
+    """The cross-shaped outline (12 corners) in x-y extruded along z: a closed prism whose caps
+    are its centre square and four arm rectangles, sharing the square's corners."""
+    a, r = thick / 2, reach
+    outline = [(a, -a), (r, -a), (r, a), (a, a), (a, r), (-a, r), (-a, a), (-r, a), (-r, -a),
+               (-a, -a), (-a, -r), (a, -r)]  # counter-clockwise
+    caps = [(0, 3, 6), (0, 6, 9)]  # the centre square (corners 0, 3, 6, 9), then each arm
+    for k in range(4):
+        caps += [(3 * k, 3 * k + 1, 3 * k + 2), (3 * k, 3 * k + 2, (3 * k + 3) % 12)]
+    n = len(outline)
+    v = [(x, y, -width / 2) for x, y in outline] + [(x, y, width / 2) for x, y in outline]
+    faces = [(c[0], c[2], c[1]) for c in caps] + [(i + n, j + n, k + n) for i, j, k in caps]
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [(i, j, j + n), (i, j + n, i + n)]
+    return trimesh.Trimesh(np.array(v), np.array(faces), process=False)
+
+
 if __name__ == "__main__":
-    for name, mesh in (("rock.ply", rock()), ("torus.ply", torus())):
+    for name, mesh in (("rock.ply", rock()), ("torus.ply", torus()),
+                       ("paddle_wheel.ply", paddle_wheel())):
         assert mesh.is_watertight, name
         (HERE / name).write_bytes(mesh.export(file_type="ply", encoding="binary"))
         print(name, len(mesh.faces), "triangles", mesh.bounds.tolist())

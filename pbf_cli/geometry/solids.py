@@ -351,17 +351,19 @@ def obstacle_speed(o, solid: Solid) -> float:
     pts, pad = solid_points(solid)
     if o.angular_velocity:
         rate = float(np.linalg.norm(o.angular_velocity))
-        centre = o.pivot
+        rel = pts - np.asarray(o.pivot)
+        if solid.dim == 3:  # the distance from the axis
+            k = np.asarray(o.angular_velocity) / rate
+            rel = rel - (rel @ k)[:, None] * k
+        return speed + rate * (float(np.linalg.norm(rel, axis=1).max()) + pad)
+    keys = o.keyframes
+    if solid.dim == 2:
+        angles = [math.radians(abs(b[2][0] - a[2][0])) for a, b in zip(keys, keys[1:])]
     else:
-        keys = o.keyframes
-        if solid.dim == 2:
-            angles = [math.radians(abs(b[2][0] - a[2][0])) for a, b in zip(keys, keys[1:])]
-        else:
-            angles = [quat_angle(quat_from_euler(a[2]), quat_from_euler(b[2]))
-                      for a, b in zip(keys, keys[1:])]
-        rate = max(g / (b[0] - a[0]) for g, a, b in zip(angles, keys, keys[1:]))
-        centre = o.translation(0.0)
-    arm = float(np.linalg.norm(pts - np.asarray(centre), axis=1).max()) + pad
+        angles = [quat_angle(quat_from_euler(a[2]), quat_from_euler(b[2]))
+                  for a, b in zip(keys, keys[1:])]
+    rate = max(g / (b[0] - a[0]) for g, a, b in zip(angles, keys, keys[1:]))
+    arm = float(np.linalg.norm(pts - np.asarray(o.translation(0.0)), axis=1).max()) + pad
     return speed + rate * arm
 
 
