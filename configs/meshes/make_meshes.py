@@ -33,7 +33,8 @@ def torus() -> trimesh.Trimesh:
                                   minor_sections=16)
 
 
-def paddle_wheel(reach: float = 0.1625, thick: float = 0.025, width: float = 0.3) -> trimesh.Trimesh:
+def paddle_wheel(reach: float = 0.1625, thick: float = 0.025,
+                 width: float = 0.3) -> trimesh.Trimesh:
     """The cross-shaped outline (12 corners) in x-y extruded along z: a closed prism whose caps
     are its centre square and four arm rectangles, sharing the square's corners."""
     a, r = thick / 2, reach
