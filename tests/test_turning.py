@@ -9,6 +9,8 @@ obstacles/NAME.ply."""
 import dataclasses
 import json
 import math
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -270,3 +272,26 @@ def test_turning_frames_identical_across_threads_and_kill_resume(tmp_path):
             sc.obstacles[0].shape, rotate=(math.degrees(18.75 * e["time"]),)), 2, "", "")
         assert np.abs(turned.signed_distance(placed[:, :2])).max() < 1e-6, e["frame"]  # float32
         assert np.allclose(placed[:, 2] ** 2, 0.25)
+        if e["frame"] == 7:  # docs/houdini_obstacles.py's matrix, with a stand-in for hou
+            matrix = _houdini_matrix(a, "paddle", 7)
+            at = np.column_stack([outline, np.ones(len(outline))]) @ np.asarray(matrix)
+            assert np.abs(at[:, :3] - placed).max() < 1e-12
+
+
+def _houdini_matrix(run, name: str, frame: int):
+    """The matrix docs/houdini_obstacles.py hands geo.transform (Houdini itself is not here)."""
+    got = []
+    hou = types.SimpleNamespace(
+        expandString=lambda s: s.replace("$HIP/out", str(run)), frame=lambda: float(frame),
+        Matrix4=lambda rows: rows, pwd=lambda: types.SimpleNamespace(
+            geometry=lambda: types.SimpleNamespace(transform=got.append)))
+    code = (CONFIGS.parent / "docs" / "houdini_obstacles.py").read_text()
+    assert 'NAME = "wheel"' in code
+    sys.modules["hou"] = hou
+    try:
+        exec(compile(code.replace('NAME = "wheel"', f'NAME = "{name}"'), "houdini_obstacles.py",
+                     "exec"), {"__name__": "__houdini__"})
+    finally:
+        del sys.modules["hou"]
+    (matrix,) = got
+    return matrix
