@@ -56,7 +56,7 @@ def frame_poses(scene: Scene, t: float) -> dict[str, dict]:
         q = o.turn(t)
         q = q if q[0] >= 0.0 else tuple(-x for x in q)
         out["obstacle_translation"][o.name] = [round(x, 12) for x in o.pose(t)[1]]
-        out.setdefault("obstacle_rotation", {})[o.name] = [round(x, 12) for x in q]
+        out.setdefault("obstacle_rotation", {})[o.name] = [round(x, 12) + 0.0 for x in q]
         out.setdefault("obstacle_rotate", {})[o.name] = [round(x, 9) + 0.0  # no -0.0
                                                          for x in euler_from_quat(q)]
     return out
