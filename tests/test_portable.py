@@ -43,8 +43,8 @@ LEVERS_3D = {
 }
 
 # 3D with a mesh obstacle (rotated: the host-side transform, the closed-mesh test and the
-# signed-distance table), a rotated box, and an oscillating pusher (a sine on the host), in
-# fixed mode.
+# signed-distance table), a rotated box spinning about a pivot, a box turned by keyframes
+# (slerp), and an oscillating pusher (a sine on the host), in fixed mode.
 OBSTACLES_3D = {
     "scene": {"name": "obstacles_3d", "dimension": 3, "frames": 2, "fps": 60, "seed": 0},
     "domain": {"min": [0.0, 0.0, 0.0], "max": [0.6, 0.3, 0.3]},
@@ -54,7 +54,11 @@ OBSTACLES_3D = {
     "obstacle": [{"name": "rock", "mesh": str(ROOT / "configs/meshes/rock.ply"), "scale": 0.5,
                   "rotate": [10.0, 30.0, 0.0], "translate": [0.4, 0.06, 0.15]},
                  {"name": "plank", "box": {"min": [-0.05, -0.01, -0.1], "max": [0.05, 0.01, 0.1]},
-                  "rotate": [0.0, 20.0, 35.0], "translate": [0.5, 0.2, 0.15]}],
+                  "rotate": [0.0, 20.0, 35.0], "translate": [0.5, 0.17, 0.15],
+                  "angular_velocity": [0.0, 4.0, 3.0], "pivot": [0.5, 0.17, 0.15]},
+                 {"name": "gate", "box": {"min": [-0.01, -0.04, -0.04], "max": [0.01, 0.04, 0.04]},
+                  "keyframes": [[0.0, [0.3, 0.2, 0.1], [0.0, 0.0, 0.0]],
+                                [0.05, [0.3, 0.2, 0.1], [30.0, 50.0, 20.0]]]}],
     "pusher": {"wall": "x-", "oscillate": {"amplitude": 0.02, "period": 0.3, "rest": 0.03}},
     "output": {"attributes": ["velocity", "density", "id"]},
 }

@@ -30,10 +30,23 @@ def _poly(coefficients, x2):
     return acc
 
 
+def _sin_cos_scalar(a: float) -> tuple[float, float]:
+    k = math.floor(a / (0.5 * math.pi) + 0.5)
+    r = ((a - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    r2 = r * r
+    s, c = _SIN[-1], _COS[-1]
+    for cs, cc in zip(reversed(_SIN[:-1]), reversed(_COS[:-1])):
+        s, c = s * r2 + cs, c * r2 + cc
+    s = r * s
+    return ((s, c), (c, -s), (-s, -c), (-c, s))[int(k) % 4]
+
+
 def sin_cos(angle):
     """(sin, cos) of angles in radians (a float or an array), the same bits on every CPU:
     reduced to [-pi/4, pi/4] by multiples of pi/2, then Horner polynomials, in IEEE float64
-    operations only."""
+    operations only (a float in Python's, an array in NumPy's elementwise ones: the same)."""
+    if np.ndim(angle) == 0:
+        return _sin_cos_scalar(float(angle))
     a = np.asarray(angle, dtype=np.float64)
     k = np.floor(a / (0.5 * math.pi) + 0.5)  # the nearest multiple of pi/2
     r = ((a - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
@@ -42,9 +55,30 @@ def sin_cos(angle):
     q = (k.astype(np.int64) % 4)
     sin = np.select([q == 0, q == 1, q == 2], [s, c, -s], -c)
     cos = np.select([q == 0, q == 1, q == 2], [c, -s, -c], s)
-    if np.ndim(angle) == 0:
-        return float(sin), float(cos)
     return sin, cos
+
+
+def acos(x: float) -> float:
+    """arccos, the same bits on every CPU (the library's has CPU-specific variants): for x >= 0
+    twice the arcsine of sqrt((1 - x) / 2), found by bisecting sin_cos's sine on [0, pi/4]
+    (well conditioned there: 64 halvings from a fixed interval); pi minus it for x < 0."""
+    x = min(max(float(x), -1.0), 1.0)
+    if x < 0.0:
+        return math.pi - acos(-x)
+    y = math.sqrt(0.5 * (1.0 - x))
+    lo, hi = 0.0, 0.25 * math.pi
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        if _sin_cos_scalar(mid)[0] < y:
+            lo = mid
+        else:
+            hi = mid
+    return lo + hi  # twice the midpoint
+
+
+def norm(v) -> float:
+    """|v| of one vector (np.linalg.norm's is a BLAS dot product)."""
+    return math.sqrt(sum(float(a) * float(a) for a in v))
 
 
 def apply(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:

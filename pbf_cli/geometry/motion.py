@@ -7,7 +7,7 @@ from __future__ import annotations
 import bisect
 import math
 
-from .exact import sin_cos
+from .exact import acos, sin_cos
 
 
 def keyframe_speed(keys) -> float:
@@ -51,8 +51,9 @@ def quat_conj(q):
 def quat_axis_angle(axis, angle: float):
     """The rotation by `angle` [rad] about `axis` (any length > 0)."""
     n = math.sqrt(sum(a * a for a in axis))
-    s = math.sin(0.5 * angle) / n
-    return (math.cos(0.5 * angle), axis[0] * s, axis[1] * s, axis[2] * s)
+    sin, cos = sin_cos(0.5 * angle)
+    s = sin / n
+    return (cos, axis[0] * s, axis[1] * s, axis[2] * s)
 
 
 def quat_from_euler(degrees):
@@ -67,7 +68,8 @@ def quat_from_euler(degrees):
 
 def euler_from_quat(q):
     """Degrees about x, then y, then z (R = Rz Ry Rx) of a unit quaternion: what a Transform
-    SOP with rotate order x y z takes."""
+    SOP with rotate order x y z takes. For the manifest only (the library's asin and atan2: no
+    frame depends on these bits)."""
     m = quat_matrix(q)
     sy = max(-1.0, min(1.0, -m[2][0]))
     y = math.asin(sy)
@@ -89,7 +91,7 @@ def quat_matrix(q):
 def quat_angle(a, b) -> float:
     """The angle [rad] of the rotation from a to b (the shorter way)."""
     d = abs(sum(x * y for x, y in zip(a, b)))
-    return 2.0 * math.acos(min(d, 1.0))
+    return 2.0 * acos(min(d, 1.0))
 
 
 def slerp(a, b, f: float):
@@ -100,8 +102,8 @@ def slerp(a, b, f: float):
     if d > 1.0 - 1e-12:
         out = tuple(x + (y - x) * f for x, y in zip(a, b))
     else:
-        theta = math.acos(d)
-        wa, wb = math.sin((1.0 - f) * theta), math.sin(f * theta)
+        theta = acos(d)
+        wa, wb = sin_cos((1.0 - f) * theta)[0], sin_cos(f * theta)[0]
         out = tuple((wa * x + wb * y) for x, y in zip(a, b))
     n = math.sqrt(sum(x * x for x in out))
     return tuple(x / n for x in out)

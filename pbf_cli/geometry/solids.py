@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import SceneError
-from .exact import apply, closed_surface, compose, norm_rows, sin_cos
+from .exact import apply, closed_surface, compose, norm, norm_rows, sin_cos
 from .mesh_query import mesh_distance, mesh_inside  # noqa: F401 - mesh_inside re-exported
 
 if TYPE_CHECKING:  # annotations only: geometry sits below the scene package
@@ -300,7 +300,7 @@ def solid_points(solid: Solid) -> tuple[np.ndarray, float]:
     if solid.kind == "box":
         corners = np.array(list(itertools.product(*zip(solid.centre - solid.half,
                                                        solid.centre + solid.half))))
-        return corners @ solid.rot.T + solid.translate, 0.0
+        return apply(corners, solid.rot) + solid.translate, 0.0
     if solid.kind == "polygon":
         return solid.polygon, 0.0
     return solid.triangles.reshape(-1, solid.dim), 0.0
@@ -322,14 +322,14 @@ def swept_bounds(o, solid: Solid) -> tuple[list[float], list[float]]:
         p = np.asarray(o.pivot, dtype=np.float64)
         rel = pts - p
         if solid.dim == 2:
-            r = np.linalg.norm(rel, axis=1)
+            r = norm_rows(rel)
             lo, hi = p - r.max() - pad, p + r.max() + pad
         else:
             k = np.asarray(o.angular_velocity, dtype=np.float64)
-            k = k / np.linalg.norm(k)
-            along = rel @ k
+            k = k / norm(k)
+            along = apply(rel, k[None, :])[:, 0]
             centre = p + along[:, None] * k
-            rho = np.linalg.norm(rel - along[:, None] * k, axis=1)
+            rho = norm_rows(rel - along[:, None] * k)
             reach = rho[:, None] * np.sqrt(np.maximum(1.0 - k * k, 0.0))[None, :]
             lo, hi = (centre - reach).min(0) - pad, (centre + reach).max(0) + pad
         shifts = np.array([np.subtract(k[1], o.translation(0.0)) for k in o.keyframes]
@@ -338,7 +338,7 @@ def swept_bounds(o, solid: Solid) -> tuple[list[float], list[float]]:
     lo, hi = np.full(solid.dim, np.inf), np.full(solid.dim, -np.inf)
     for t in _turning_keys(o):
         r, shift = o.pose(t)
-        moved = pts @ np.asarray(r).T + np.asarray(shift)
+        moved = apply(pts, np.asarray(r)) + np.asarray(shift)
         lo, hi = np.minimum(lo, moved.min(0) - pad), np.maximum(hi, moved.max(0) + pad)
     return list(lo), list(hi)
 
@@ -353,12 +353,12 @@ def obstacle_speed(o, solid: Solid) -> float:
         return speed
     pts, pad = solid_points(solid)
     if o.angular_velocity:
-        rate = float(np.linalg.norm(o.angular_velocity))
+        rate = norm(o.angular_velocity)
         rel = pts - np.asarray(o.pivot)
         if solid.dim == 3:  # the distance from the axis
             k = np.asarray(o.angular_velocity) / rate
-            rel = rel - (rel @ k)[:, None] * k
-        return speed + rate * (float(np.linalg.norm(rel, axis=1).max()) + pad)
+            rel = rel - apply(rel, k[None, :])[:, 0][:, None] * k
+        return speed + rate * (float(norm_rows(rel).max()) + pad)
     keys = o.keyframes
     if solid.dim == 2:
         angles = [math.radians(abs(b[2][0] - a[2][0])) for a, b in zip(keys, keys[1:])]
@@ -366,7 +366,7 @@ def obstacle_speed(o, solid: Solid) -> float:
         angles = [quat_angle(quat_from_euler(a[2]), quat_from_euler(b[2]))
                   for a, b in zip(keys, keys[1:])]
     rate = max(g / (b[0] - a[0]) for g, a, b in zip(angles, keys, keys[1:]))
-    arm = float(np.linalg.norm(pts - np.asarray(o.translation(0.0)), axis=1).max()) + pad
+    arm = float(norm_rows(pts - np.asarray(o.translation(0.0))).max()) + pad
     return speed + rate * arm
 
 
@@ -388,7 +388,7 @@ def describe_obstacles(scene, spacing: float, h: float) -> list[str]:
                       f"along {len(o.keyframes)} keyframes" + (" (repeating)" if o.repeat else ""))
         if o.angular_velocity and o.turning:
             motion = ("" if motion == ", static" else motion) + \
-                (f", turning at {float(np.linalg.norm(o.angular_velocity)):g} rad/s about "
+                (f", turning at {norm(o.angular_velocity):g} rad/s about "
                  f"[{', '.join(f'{x:g}' for x in o.pivot)}]")
         if o.turning:
             motion += f" (its tips up to {obstacle_speed(o, solid):.3g} m/s)"
