@@ -1,7 +1,9 @@
 """A batch job: an output folder, its frames and manifest, around one Simulation.
 
 Checks everything about the output folder before Taichi starts, so bad input never leaves
-half-written output.
+half-written output. Past ~400 lines because it is one thing, the Job's life (open, plan a
+resume, run, close the record); what it uses has rooms of its own: the memory check
+(sim/capacity.py), the folder's rules (io/output_folder.py), the stop signals (sim/signals.py).
 """
 
 from __future__ import annotations
