@@ -10,6 +10,7 @@ it, but for particles compressed past REFRESH_ABOVE. C is exact in every pass.
 
 import taichi as ti
 
+from .pair_loop import FIXED_CLAMP, FIXED_ONE
 from .tuning import LOCAL_RINGS, REFRESH_ABOVE
 
 
@@ -44,7 +45,7 @@ class DensityConstraint:
         for a in ti.static(range(self.dim)):
             acc[1 + a] = grad_i[a]
         acc = self.pair_sum(nbrs, self.predicted, i, acc, self.lambda_term, True,
-                            ti.static(self.lambda_units))
+                            self.lambda_fixed, ti.static(self.lambda_units))
         grad = ti.Vector.zero(ti.f32, self.dim)  # grad_i C_i
         for a in ti.static(range(self.dim)):
             grad[a] = acc[1 + a]
@@ -57,7 +58,8 @@ class DensityConstraint:
         recomputed: its neighbours may have come closer since (stale, it would over-push)."""
         denominator = self.denominators[i]
         density_now = self.pair_sum(nbrs, self.predicted, i, density + self.self_density,
-                                    self.density_term, False, ti.static(self.density_units))
+                                    self.density_term, False, self.density_fixed,
+                                    ti.static(self.density_units))
         if density_now > 1.0 + REFRESH_ABOVE:
             density_now, denominator = self.full_constraint(nbrs, i, density, grad_i)
             self.denominators[i] = denominator
@@ -73,6 +75,19 @@ class DensityConstraint:
         for a in ti.static(range(self.dim)):
             out[1 + a] = gv[a]
         out[self.dim + 1] = gv.norm_sqr()
+        return out
+
+    @ti.func
+    def lambda_fixed(self, i, j, live, w, s, r, r_sq):
+        """lambda_term in fixed units (lambda_units), grad W = s r: each unit's scale folded
+        into the constant the term multiplies by, so one product a component."""
+        out = ti.Vector.zero(ti.f32, self.dim + 2)
+        out[0] = ti.select(live, ti.static(self.rest_volume * FIXED_ONE) * w, 0.0)
+        c = s * ti.static(self.rest_volume * FIXED_ONE * self.h)
+        for a in ti.static(range(self.dim)):
+            out[1 + a] = c * r[a]
+        out[self.dim + 1] = (s * s) * (r_sq * ti.static(self.rest_volume ** 2 * FIXED_ONE
+                                                        * self.h ** 2))
         return out
 
     @ti.kernel
@@ -101,7 +116,7 @@ class DensityConstraint:
         where the lattice puts it instead."""
         dp = self.lambdas[i] * self.wall_gradients[i]
         return self.pair_sum(nbrs, self.predicted, i, dp, self.delta_term, True,
-                             ti.static(self.delta_units), True)
+                             self.delta_fixed, ti.static(self.delta_units))
 
     @ti.func
     def pair_weight(self, i, j, w):
@@ -114,6 +129,16 @@ class DensityConstraint:
     @ti.func
     def delta_term(self, i, j, live, w, g, tie: ti.template()):
         return self.pair_weight(i, j, w) * (self.rest_volume * g)
+
+    @ti.func
+    def delta_fixed(self, i, j, live, w, s, r, r_sq):
+        """delta_term in fixed units (delta_units: h), grad W = s r. lambda has no bound in a
+        blow-up: the coefficient is clamped so that no component passes FIXED_CLAMP units
+        (|r_a| < h wherever s is not zero), which keeps the i32 conversion defined."""
+        c = self.pair_weight(i, j, w) * s * ti.static(self.rest_volume * FIXED_ONE / self.h)
+        bound = ti.static(FIXED_CLAMP / self.h)
+        c = ti.min(ti.max(c, -bound), bound)
+        return c * r
 
     @ti.func
     def tensile_correction(self, w):

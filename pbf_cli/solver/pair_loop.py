@@ -33,10 +33,9 @@ FIXED_CLAMP = 64.0 * FIXED_ONE
 
 
 @ti.func
-def to_fixed(v, clamp: ti.template()):
-    """v (already scaled to FIXED_ONE a unit) truncated to an integer (clamped if `clamp`)."""
-    if ti.static(clamp):
-        v = ti.min(ti.max(v, -FIXED_CLAMP), FIXED_CLAMP)
+def to_fixed(v):
+    """v (already in fixed units: the fixed terms fold FIXED_ONE into their constants)
+    truncated toward zero to an integer."""
     return ti.cast(v, ti.i32)
 
 
@@ -46,17 +45,19 @@ class PairLoop:
 
     @ti.func
     def pair_sum(self, nbrs: ti.template(), x: ti.template(), i, acc, term: ti.template(),
-                 ties: ti.template(), units: ti.template() = (), clamp: ti.template() = False):
+                 ties: ti.template(), fixed: ti.template() = None, units: ti.template() = ()):
         """acc + sum over i's neighbours of term(i, j, live, W_ij, grad W_ij, tie): the one pair
         loop of every pass. The loop over the list is branch-free and stores nothing, so LLVM
         vectorises it (slots past the count are masked by `live`, grad W is zero there and for
-        coincident pairs). With `units` (one per component of acc: its natural scale), the sum
-        is taken in fixed point, FIXED_BITS bits below each unit (terms clamped if `clamp`): integer sums are order-free,
-        so LLVM vectorises the loop in strict IEEE arithmetic (backend.py, "portable") and the
-        result is the same whatever the vector width; without, the float sum runs in slot
-        order (scalar: the order is the source's). Coincident pairs have no gradient
-        direction; they are rare and, when `ties`, a scalar loop afterwards adds them with a
-        hashed antisymmetric direction (term called with tie=True)."""
+        coincident pairs). With `fixed` (a term in fixed units, called as fixed(i, j, live,
+        W_ij, s, r) with grad W_ij = s r, FIXED_BITS bits below each component's natural
+        `units`, the scale folded into its constants, clamped where it needs to be), the sum is
+        taken in fixed point: integer sums are order-free, so LLVM vectorises the loop in strict
+        IEEE arithmetic (backend.py, "portable") and the result is the same whatever the vector
+        width; without, the float sum runs in slot order (scalar: the order is the source's).
+        Coincident pairs have no gradient direction; they are rare and, when `ties`, a scalar
+        loop afterwards adds them (in float, `term` with tie=True) with a hashed antisymmetric
+        direction."""
         xi = x[i]
         count = self.grid.neighbour_count[i]
         n_ties = 0
@@ -67,24 +68,24 @@ class PairLoop:
                 if ti.static(ties):
                     n_ties += self.live_tie(r_sq, live)
         else:
-            scale = ti.static([FIXED_ONE / u for u in units])
             width = ti.static(len(units))
-            fixed = ti.Vector.zero(ti.i32, width)
+            fixed_sum = ti.Vector.zero(ti.i32, width)
             for k in range(self.padded(count)):
                 j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
-                t = term(i, j, live, w, self.live_gradient(r, r_sq, f, live), False)
+                t = fixed(i, j, live, w, self.live_coefficient(r_sq, f, live), r, r_sq)
                 if ti.static(width == 1 and not _is_vector(t)):
-                    fixed[0] += to_fixed(t * scale[0], clamp)
+                    fixed_sum[0] += to_fixed(t)
                 else:
                     for a in ti.static(range(width)):
-                        fixed[a] += to_fixed(t[a] * scale[a], clamp)
+                        fixed_sum[a] += to_fixed(t[a])
                 if ti.static(ties):
                     n_ties += self.live_tie(r_sq, live)
+            back = ti.static([u / FIXED_ONE for u in units])
             if ti.static(width == 1 and not _is_vector(acc)):
-                acc += ti.cast(fixed[0], ti.f32) * (1.0 / scale[0])
+                acc += ti.cast(fixed_sum[0], ti.f32) * back[0]
             else:
                 for a in ti.static(range(width)):
-                    acc[a] += ti.cast(fixed[a], ti.f32) * (1.0 / scale[a])
+                    acc[a] += ti.cast(fixed_sum[a], ti.f32) * back[a]
         if ti.static(ties):
             if n_ties > 0:
                 for k in range(count):
@@ -134,7 +135,12 @@ class PairLoop:
     def live_gradient(self, r, r_sq, f, live):
         """grad W = f r on a live slot of a non-coincident pair, else zero (the vector loops;
         coincident pairs are added by a scalar loop after them)."""
-        return ti.select(live, ti.select(self.is_tie(r_sq), 0.0, f), 0.0) * r
+        return self.live_coefficient(r_sq, f, live) * r
+
+    @ti.func
+    def live_coefficient(self, r_sq, f, live):
+        """s with grad W = s r (live_gradient without the product)."""
+        return ti.select(live, ti.select(self.is_tie(r_sq), 0.0, f), 0.0)
 
     @ti.func
     def live_tie(self, r_sq, live):
@@ -159,3 +165,9 @@ class PairLoop:
     @ti.func
     def density_term(self, i, j, live, w, g, tie: ti.template()):
         return ti.select(live, self.rest_volume * w, 0.0)
+
+    @ti.func
+    def density_fixed(self, i, j, live, w, s, r, r_sq):
+        """density_term in fixed units (FIXED_ONE a unit: a power of two, so exactly
+        V0 W FIXED_ONE)."""
+        return ti.select(live, ti.static(self.rest_volume * FIXED_ONE) * w, 0.0)

@@ -268,4 +268,5 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
             density += self.self_density
             self.density_ratio[i] = self.pair_sum(nbrs, self.positions, i, density,
                                                    self.density_term, False,
+                                                   self.density_fixed,
                                                    ti.static(self.density_units))
