@@ -79,15 +79,16 @@ class DensityConstraint:
 
     @ti.func
     def lambda_fixed(self, i, j, live, w, s, r, r_sq):
-        """lambda_term in fixed units (lambda_units), grad W = s r: each unit's scale folded
-        into the constant the term multiplies by, so one product a component."""
+        """lambda_term in fixed units (lambda_units) from the unscaled W and f (pair_terms),
+        grad W = f_scale s r: each unit's and the kernel's scale folded into the constant the
+        term multiplies by, so one product a component."""
         out = ti.Vector.zero(ti.f32, self.dim + 2)
-        out[0] = ti.select(live, ti.static(self.rest_volume * FIXED_ONE) * w, 0.0)
-        c = s * ti.static(self.rest_volume * FIXED_ONE * self.h)
+        out[0] = self.density_fixed(i, j, live, w, s, r, r_sq)
+        c = s * ti.static(self.rest_volume * FIXED_ONE * self.h * self.f_scale)
         for a in ti.static(range(self.dim)):
             out[1 + a] = c * r[a]
-        out[self.dim + 1] = (s * s) * (r_sq * ti.static(self.rest_volume ** 2 * FIXED_ONE
-                                                        * self.h ** 2))
+        out[self.dim + 1] = (s * s) * (r_sq * ti.static(
+            (self.rest_volume * self.h * self.f_scale) ** 2 * FIXED_ONE))
         return out
 
     @ti.kernel
@@ -132,10 +133,15 @@ class DensityConstraint:
 
     @ti.func
     def delta_fixed(self, i, j, live, w, s, r, r_sq):
-        """delta_term in fixed units (delta_units: h), grad W = s r. lambda has no bound in a
-        blow-up: the coefficient is clamped so that no component passes FIXED_CLAMP units
-        (|r_a| < h wherever s is not zero), which keeps the i32 conversion defined."""
-        c = self.pair_weight(i, j, w) * s * ti.static(self.rest_volume * FIXED_ONE / self.h)
+        """delta_term in fixed units (delta_units: h) from the unscaled W and f (pair_terms),
+        grad W = f_scale s r. lambda has no bound in a blow-up: the coefficient is clamped so
+        that no component passes FIXED_CLAMP units (|r_a| < h wherever s is not zero), which
+        keeps the i32 conversion defined."""
+        w_true = w
+        if ti.static(self.use_tensile):
+            w_true = w * ti.static(self.w_scale)
+        c = self.pair_weight(i, j, w_true) * s * ti.static(
+            self.rest_volume * FIXED_ONE * self.f_scale / self.h)
         bound = ti.static(FIXED_CLAMP / self.h)
         c = ti.min(ti.max(c, -bound), bound)
         return c * r

@@ -8,31 +8,45 @@ import taichi as ti
 
 
 @ti.func
-def cubic_pair(r_sq: ti.f32, h: ti.template(), norm: ti.template()):
+def cubic_pair(r_sq: ti.f32, h: ti.template(), norm: ti.template(),
+               unscaled: ti.template() = False):
     """(W, f) of the cubic spline with grad W = f r, from a single square root; zero for r >= h.
 
     Branch-free (both pieces evaluated, one selected) so that a loop over a neighbour list
-    vectorises. Inside q <= 1/2, f = (6K/h^2)(3q - 2) needs no division and is finite at r = 0."""
+    vectorises. Inside q <= 1/2, f = (6K/h^2)(3q - 2) needs no division and is finite at r = 0.
+    `unscaled`: (W / K, f / (6K/h)), for a caller that folds the scales into its own constants
+    (the fixed-point pair sums: one product fewer each)."""
     r_len = ti.sqrt(r_sq)
     q = r_len * (1.0 / h)
     a = ti.max(1.0 - q, 0.0)
     inner = q <= 0.5
-    w = norm * ti.select(inner, 6.0 * q * q * (q - 1.0) + 1.0, 2.0 * a * a * a)
-    f = ti.select(inner, (6.0 * norm / (h * h)) * (3.0 * q - 2.0),
-                  -(6.0 * norm / h) * a * a / ti.max(r_len, 1e-30))
+    w, f = 0.0, 0.0
+    if ti.static(unscaled):
+        w = ti.select(inner, 6.0 * q * q * (q - 1.0) + 1.0, 2.0 * a * a * a)
+        f = ti.select(inner, (1.0 / h) * (3.0 * q - 2.0), -(a * a) / ti.max(r_len, 1e-30))
+    else:
+        w = norm * ti.select(inner, 6.0 * q * q * (q - 1.0) + 1.0, 2.0 * a * a * a)
+        f = ti.select(inner, (6.0 * norm / (h * h)) * (3.0 * q - 2.0),
+                      -(6.0 * norm / h) * a * a / ti.max(r_len, 1e-30))
     return w, f
 
 
 @ti.func
 def poly6_spiky_pair(r_sq: ti.f32, h: ti.template(), poly6_norm: ti.template(),
-                     spiky_norm: ti.template()):
+                     spiky_norm: ti.template(), unscaled: ti.template() = False):
     """(W_poly6, f) with grad W_spiky = f r: the paper's mix, one square root, branch-free.
-    f = 0 at r = 0, where the spiky gradient has no direction."""
+    f = 0 at r = 0, where the spiky gradient has no direction. `unscaled`: (W / poly6_norm,
+    f / spiky_norm), as cubic_pair's."""
     d = ti.max(h * h - r_sq, 0.0)
-    w = poly6_norm * d * d * d
     r_len = ti.sqrt(r_sq)
     s = ti.max(h - r_len, 0.0)
-    f = ti.select(r_len > 0.0, -spiky_norm * s * s / ti.max(r_len, 1e-30), 0.0)
+    w, f = 0.0, 0.0
+    if ti.static(unscaled):
+        w = d * d * d
+        f = ti.select(r_len > 0.0, -(s * s) / ti.max(r_len, 1e-30), 0.0)
+    else:
+        w = poly6_norm * d * d * d
+        f = ti.select(r_len > 0.0, -spiky_norm * s * s / ti.max(r_len, 1e-30), 0.0)
     return w, f
 
 

@@ -71,7 +71,7 @@ class PairLoop:
             width = ti.static(len(units))
             fixed_sum = ti.Vector.zero(ti.i32, width)
             for k in range(self.padded(count)):
-                j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi)
+                j, live, r, r_sq, w, f = self.pair_at(nbrs, x, i, k, count, xi, True)
                 t = fixed(i, j, live, w, self.live_coefficient(r_sq, f, live), r, r_sq)
                 if ti.static(width == 1 and not _is_vector(t)):
                     fixed_sum[0] += to_fixed(t)
@@ -95,14 +95,25 @@ class PairLoop:
         return acc
 
     @ti.func
-    def pair_terms(self, r_sq):
-        """(W, f) with grad W = f r for one pair: the hot loop's single square root."""
+    def pair_terms(self, r_sq, unscaled: ti.template() = False):
+        """(W, f) with grad W = f r for one pair: the hot loop's single square root. `unscaled`:
+        (W / w_scale, f / f_scale), the scales left to the fixed terms' constants."""
         w, f = 0.0, 0.0
         if ti.static(self.use_cubic):
-            w, f = cubic_pair(r_sq, self.h, self.cubic_norm)
+            w, f = cubic_pair(r_sq, self.h, self.cubic_norm, unscaled)
         else:
-            w, f = poly6_spiky_pair(r_sq, self.h, self.poly6_norm, self.spiky_norm)
+            w, f = poly6_spiky_pair(r_sq, self.h, self.poly6_norm, self.spiky_norm, unscaled)
         return w, f
+
+    @property
+    def w_scale(self) -> float:
+        """W over pair_terms' unscaled W."""
+        return self.cubic_norm if self.use_cubic else self.poly6_norm
+
+    @property
+    def f_scale(self) -> float:
+        """f over pair_terms' unscaled f."""
+        return 6.0 * self.cubic_norm / self.h if self.use_cubic else self.spiky_norm
 
     @ti.func
     def neighbour_slot(self, nbrs: ti.template(), i, k, count):
@@ -113,13 +124,14 @@ class PairLoop:
         return ti.select(live, nbrs[i * capacity + k], i), live
 
     @ti.func
-    def pair_at(self, nbrs: ti.template(), x: ti.template(), i, k, count, xi):
+    def pair_at(self, nbrs: ti.template(), x: ti.template(), i, k, count, xi,
+                unscaled: ti.template() = False):
         """Slot k of i's list as the vector loops use it: (j, live, r = xi - x_j, |r|^2, W, f)
-        with grad W = f r."""
+        with grad W = f r (W and f unscaled if `unscaled`: pair_terms)."""
         j, live = self.neighbour_slot(nbrs, i, k, count)
         r = xi - x[j]
         r_sq = r.norm_sqr()
-        w, f = self.pair_terms(r_sq)
+        w, f = self.pair_terms(r_sq, unscaled)
         return j, live, r, r_sq, w, f
 
     @ti.func
@@ -168,6 +180,5 @@ class PairLoop:
 
     @ti.func
     def density_fixed(self, i, j, live, w, s, r, r_sq):
-        """density_term in fixed units (FIXED_ONE a unit: a power of two, so exactly
-        V0 W FIXED_ONE)."""
-        return ti.select(live, ti.static(self.rest_volume * FIXED_ONE) * w, 0.0)
+        """density_term in fixed units (FIXED_ONE a unit), from the unscaled W (pair_terms)."""
+        return ti.select(live, ti.static(self.rest_volume * FIXED_ONE * self.w_scale) * w, 0.0)
