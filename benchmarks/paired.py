@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from variants import layout_module
+from variants import advance, layout_module, substeps_of
 
 
 def main() -> None:
@@ -47,7 +47,7 @@ def main() -> None:
         scene = layout_module(f"pbf_variant{k}", "scene.parse", "scene").load_scene(args.scene)
         sim = runner.Simulation(scene)
         for _ in range(args.warmup):
-            sim.advance_frame(1.0)
+            advance(sim)
         sims.append(sim)
 
     import taichi as ti
@@ -58,13 +58,13 @@ def main() -> None:
         for k in order:
             ti.sync()
             t = time.perf_counter()
-            substeps, _, _ = sims[k].advance_frame(1.0)
+            substeps = substeps_of(advance(sims[k]))
             ti.sync()
             ms[k].append((time.perf_counter() - t) / substeps * 1e3)
     base = np.array(ms[0])
     for k, checkout in enumerate(args.checkouts):
         sim = sims[k]
-        stats = sim.frame_stats(sim.state(), 1, 0.0, -1.0)
+        stats = sim.frame_stats(sim.state(), None)
         print(f"{str(checkout):30s} {np.median(ms[k]):7.1f} ms/substep  "
               f"ratio {np.median(np.array(ms[k]) / base):.3f}  "
               f"mean/max compression {stats['mean_compression']:.4%} / "

@@ -33,7 +33,7 @@ def measure(dim: int, kernel: str, substeps: int, iterations: int, seconds: floa
     sim = Simulation(parse_scene(text, f"resting_{dim}d"))
     t0 = time.perf_counter()
     for _ in range(int(round(seconds * 30))):
-        sim.advance_frame(0.0)
+        sim.advance_frame()
     wall = time.perf_counter() - t0
     st = sim.state()
     speed = np.sqrt((st["velocities"].astype(np.float64) ** 2).sum(axis=1))

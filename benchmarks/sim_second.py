@@ -138,6 +138,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--min-substeps", type=int, default=4)
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--warmup", type=int, default=1,
+                    help="untimed repeats first: kernels first used after frame 0 (local passes, "
+                         "the coarse move, reused denominators) compile in them, not in a timed "
+                         "frame (docs/portability.md, 'Timing a changed checkout')")
     args = ap.parse_args()
 
     staging = Path(tempfile.mkdtemp(prefix="pbf-sim-second-"))
@@ -156,13 +160,17 @@ def main() -> None:
     layout_module("pbf_variant0", "sim.backend", "backend").init_taichi("cpu", None)
     variants = [Variant(k, c, o, str(stripped), args.min_substeps) for k, (c, o) in enumerate(parsed)]
     frames = int(round(args.seconds * variants[0].scene.scene.fps))
-    for repeat in range(args.repeat):
+    for repeat in range(-args.warmup, args.repeat):
         for v in variants:
             v.start()
             v.frame(timed=False)  # compiles the kernels
         for f in range(1, frames):
             for v in (variants if f % 2 else reversed(variants)):
                 v.frame(timed=True)
+        if repeat < 0:
+            print(f"warm-up {repeat + args.warmup + 1} (untimed): frames 1..{frames - 1}",
+                  flush=True)
+            continue
         print(f"repeat {repeat + 1}: frames 1..{frames - 1} of {args.scene}", flush=True)
         for v in variants:
             print("  " + v.row(frames - 1), flush=True)
