@@ -20,7 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,6 +47,19 @@ def run(scene: str, cpu: str | None, frames: int, out: Path) -> tuple[list[str],
     return c.stdout.splitlines(), time.perf_counter() - t0
 
 
+def report(scene: str, cpus: list[str], done: dict) -> None:
+    native, t_native = done[(scene, None)]
+    for cpu in cpus:
+        got, t = done[(scene, cpu)]
+        if got == native:
+            verdict = f"identical ({len(got)} frames)"
+        else:
+            bad = next((a for a, b in zip(got, native) if a != b), got[:1])
+            verdict = f"DIFFERENT: {bad}"
+        print(f"{scene:24s} -cpu {cpu:8s} {verdict}  (native {t_native:.0f} s, emulated "
+              f"{t:.0f} s)", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1)
@@ -56,21 +69,17 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="pbf-portable-"))
-    jobs = [(s, c) for s in args.scenes.split(",") for c in [None] + args.cpus.split(",")]
+    cpus = args.cpus.split(",")
+    jobs = [(s, c) for s in args.scenes.split(",") for c in [None] + cpus]
+    done: dict = {}
     with ThreadPoolExecutor(args.jobs) as pool:
-        done = dict(zip(jobs, pool.map(
-            lambda j: run(j[0], j[1], args.frames, work / f"{j[0]}-{j[1] or 'native'}"), jobs)))
-    for scene in args.scenes.split(","):
-        native, t_native = done[(scene, None)]
-        for cpu in args.cpus.split(","):
-            got, t = done[(scene, cpu)]
-            if got == native:
-                verdict = f"identical ({len(got)} frames)"
-            else:
-                bad = next((a for a, b in zip(got, native) if a != b), got[:1])
-                verdict = f"DIFFERENT: {bad}"
-            print(f"{scene:24s} -cpu {cpu:8s} {verdict}  (native {t_native:.0f} s, "
-                  f"emulated {t:.0f} s)", flush=True)
+        futures = {pool.submit(run, s, c, args.frames, work / f"{s}-{c or 'native'}"): (s, c)
+                   for s, c in jobs}
+        for future in as_completed(futures):
+            done[futures[future]] = future.result()
+            scene = futures[future][0]
+            if all((scene, c) in done for c in [None] + cpus):  # a scene's runs are all in
+                report(scene, cpus, done)
     shutil.rmtree(work, ignore_errors=True)
 
 
