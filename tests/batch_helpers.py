@@ -83,3 +83,21 @@ def same_frames(a: Path, b: Path) -> list[str]:
 
 __all__ = ["PBF", "ROOT", "write_scene", "pbf", "spawn", "wait_for", "stop", "frames", "digests",
            "same_frames"]
+
+
+def killed_and_resumed_run_matches(scene: Path, tmp_path: Path, frames: int) -> Path:
+    """A run on one thread (returned), and a run on two threads killed (SIGKILL) after frame 5
+    and resumed: asserts every one of the `frames` frames is identical; the one-thread run's
+    folder is returned for further checks."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert pbf("run", scene, "--out", a, "-q", "--threads", "1").exit_code == 0
+    proc = spawn("run", scene, "--out", b, "--quiet", "--threads", "2")
+    wait_for(b / "frame_0005.ply", proc)
+    proc.kill()
+    proc.wait()
+    assert len(list(b.glob("frame_*.ply"))) < frames, "the job was not killed mid-run"
+    assert pbf("run", scene, "--out", b, "-q", "--resume", "--threads", "2").exit_code == 0
+    result = pbf("verify", b, "--against", a)
+    assert result.exit_code == 0 and f"all {frames} frames identical" in result.stdout, \
+        result.stdout
+    return a

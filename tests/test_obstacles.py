@@ -395,24 +395,14 @@ def test_moving_obstacle_at_3_m_per_s_neither_tunnels_nor_blows_up(tmp_path, tai
 def test_obstacle_frames_identical_across_threads_and_kill_resume(tmp_path):
     """Moving obstacle: a run on one thread, and a run on two threads killed (SIGKILL) mid-run
     and resumed, give the same bytes."""
-    from batch_helpers import spawn, wait_for
+    from batch_helpers import killed_and_resumed_run_matches
 
     scene = tmp_path / "s.toml"
     scene.write_text(POOL_2D.format(frames=14) + "[[obstacle]]\n"
                      'circle = { centre = [0.0, 0.0], radius = 0.05 }\n'
                      'keyframes = [[0.0, [0.15, 0.1]], [0.25, [0.9, 0.1]]]\n')
+    a = killed_and_resumed_run_matches(scene, tmp_path, 15)
     run = CliRunner().invoke
-    a, b = tmp_path / "a", tmp_path / "b"
-    assert run(main, ["run", str(scene), "--out", str(a), "-q", "--threads", "1"]).exit_code == 0
-    proc = spawn("run", scene, "--out", b, "--quiet", "--threads", "2")
-    wait_for(b / "frame_0005.ply", proc)
-    proc.kill()
-    proc.wait()
-    assert len(list(b.glob("frame_*.ply"))) < 15, "the job was not killed mid-run"
-    assert run(main, ["run", str(scene), "--out", str(b), "-q", "--resume", "--threads",
-                      "2"]).exit_code == 0
-    result = run(main, ["verify", str(b), "--against", str(a)])
-    assert result.exit_code == 0 and "all 15 frames identical" in result.output, result.output
     result = run(main, ["probe", str(a), "--at", "0.5", "--at", "0.95"])  # pool: 0.3..0.7 m
     assert result.exit_code == 0, result.output
     rows = (a / "probe.csv").read_text().splitlines()

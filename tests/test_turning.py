@@ -241,21 +241,10 @@ def test_turning_frames_identical_across_threads_and_kill_resume(tmp_path):
     """The paddle: a run on one thread, and a run on two threads killed (SIGKILL) mid-run and
     resumed, give the same bytes; each frame's pose in the manifest places the obstacle's file
     (at t = 0) where the plate is then."""
-    from batch_helpers import spawn, wait_for
+    from batch_helpers import killed_and_resumed_run_matches
 
     scene = _paddle_scene(tmp_path, 14, 30)
-    run = CliRunner().invoke
-    a, b = tmp_path / "a", tmp_path / "b"
-    assert run(main, ["run", str(scene), "--out", str(a), "-q", "--threads", "1"]).exit_code == 0
-    proc = spawn("run", scene, "--out", b, "--quiet", "--threads", "2")
-    wait_for(b / "frame_0005.ply", proc)
-    proc.kill()
-    proc.wait()
-    assert len(list(b.glob("frame_*.ply"))) < 15, "the job was not killed mid-run"
-    assert run(main, ["run", str(scene), "--out", str(b), "-q", "--resume", "--threads",
-                      "2"]).exit_code == 0
-    result = run(main, ["verify", str(b), "--against", str(a)])
-    assert result.exit_code == 0 and "all 15 frames identical" in result.output, result.output
+    a = killed_and_resumed_run_matches(scene, tmp_path, 15)
 
     manifest = json.loads((a / "manifest.json").read_text())
     (listed,) = manifest["obstacles"]

@@ -175,18 +175,24 @@ def verify_dir(target: str | Path) -> Report:
     return report
 
 
+def start_comparison(target: str | Path, against: str | Path):
+    """(report, (folder, manifest, frames by number) of the run, the same of the other): the
+    run checked against its own manifest first, its problems the report's start."""
+    own = verify_dir(target)
+    directory, mine = load_manifest(target)
+    other_dir, theirs = load_manifest(against)
+    report = Report(problems=list(own.problems), first_bad=own.first_bad)
+    return (report, (directory, mine, {e["frame"]: e for e in mine["frames"]}),
+            (other_dir, theirs, {e["frame"]: e for e in theirs["frames"]}))
+
+
 def compare_runs(target: str | Path, against: str | Path, tolerance: float | None = None) -> Report:
     """Frame-by-frame comparison of a run (checked against its own manifest first) and another.
 
     Exact: by SHA-256. With a tolerance [m]: by the largest particle displacement, frames read back
     with trimesh and matched by the `id` attribute where both have it (else by row).
     """
-    own = verify_dir(target)
-    directory, mine = load_manifest(target)
-    other_dir, theirs = load_manifest(against)
-    report = Report(problems=list(own.problems), first_bad=own.first_bad)
-    a = {e["frame"]: e for e in mine["frames"]}
-    b = {e["frame"]: e for e in theirs["frames"]}
+    report, (directory, mine, a), (other_dir, theirs, b) = start_comparison(target, against)
     pa, pb = mine.get("particles"), theirs.get("particles")
     if pa is not None and pb is not None and pa != pb:
         report.bad(min(a.keys() | b.keys(), default=0),

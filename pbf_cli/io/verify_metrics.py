@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from .ply import read_ply
-from .verify import Report, determinism_difference, load_manifest, verify_dir
+from .verify import Report, determinism_difference, start_comparison
 
 # What `pbf verify --against OTHER --metrics` compares, frame by frame, and how far two runs of
 # the same scene may drift apart and still count as the same physics (docs/portability.md). A
@@ -74,12 +74,7 @@ def compare_metrics(target: str | Path, against: str | Path) -> Report:
     """Frame-by-frame physics of two runs (METRIC_TOLERANCES): mass, centroid, kinetic energy,
     mean and max compression (from the manifests' frame entries) and front position (from the
     frames); the first frame and quantity that leave their tolerance are named."""
-    own = verify_dir(target)
-    directory, mine = load_manifest(target)
-    other_dir, theirs = load_manifest(against)
-    report = Report(problems=list(own.problems), first_bad=own.first_bad)
-    a = {e["frame"]: e for e in mine["frames"]}
-    b = {e["frame"]: e for e in theirs["frames"]}
+    report, (directory, mine, a), (other_dir, theirs, b) = start_comparison(target, against)
     sa, sb = _scales(mine), _scales(theirs)
     first_quantity = None
     for n in sorted(a.keys() & b.keys()):
