@@ -101,3 +101,15 @@ def killed_and_resumed_run_matches(scene: Path, tmp_path: Path, frames: int) -> 
     assert result.exit_code == 0 and f"all {frames} frames identical" in result.stdout, \
         result.stdout
     return a
+
+
+def assert_refused(scene: Path, key: str, fragment: str, out: Path) -> None:
+    """`pbf validate` and `pbf run` both refuse the scene: exit 2, one line naming the file and
+    the key (with `fragment` in it), no traceback, and no output folder."""
+    for args in (["validate", scene], ["run", scene, "--out", out]):
+        result = pbf(*args)
+        assert result.exit_code == 2, result.output
+        lines = result.output.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in result.output, result.output
+        assert f"{scene}: {key}" in lines[0] and fragment in lines[0], lines[0]
+    assert not out.exists()

@@ -83,7 +83,7 @@ def test_coarse_step_matches_numpy(taichi_cpu, spec, allowed):
     from pbf_cli.sim.runner import Simulation
 
     sim = Simulation(parse_scene(to_toml(default_mode(spec))))
-    s, dim = sim.solver, sim.scene.dim
+    s = sim.solver
     coarse = s.coarse
     assert coarse is not None
     rng = np.random.default_rng(3)

@@ -25,6 +25,8 @@ from pbf_cli.geometry.solids import (
 from pbf_cli.io.ply import read_ply
 from pbf_cli.scene.parse import load_scene, parse_scene
 
+from batch_helpers import assert_refused
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 POOL_2D = """
@@ -181,14 +183,7 @@ def test_bad_obstacle_input_is_one_line_exit_2_and_writes_nothing(tmp_path, case
             (tmp_path / name).write_bytes(content)
     scene = tmp_path / "scene.toml"
     scene.write_text(SCENE_3D.format(block=block, obstacle=obstacle))
-    out = tmp_path / "out"
-    for args in (["validate", str(scene)], ["run", str(scene), "--out", str(out)]):
-        result = CliRunner().invoke(main, args)
-        assert result.exit_code == 2, result.output
-        lines = result.output.strip().splitlines()
-        assert len(lines) == 1 and "Traceback" not in result.output, result.output
-        assert f"{scene}: {key}" in lines[0] and fragment in lines[0], lines[0]
-    assert not out.exists()
+    assert_refused(scene, key, fragment, tmp_path / "out")
 
 
 def test_a_changed_mesh_changes_the_scene_identity_a_moved_folder_does_not(tmp_path):

@@ -25,6 +25,8 @@ from pbf_cli.geometry.solids import build_solid, obstacle_solids, rotation, soli
 from pbf_cli.scene.parse import load_scene
 from pbf_cli.sim.runner import moving_speed
 
+from batch_helpers import assert_refused
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 # A plate one spacing (0.02 m) thick and 0.32 m long turning about its middle at 18.75 rad/s:
@@ -159,14 +161,7 @@ def test_bad_turning_input_is_one_line_exit_2_and_writes_nothing(tmp_path, case)
     scene.write_text(SCENE_3D.format(block="min = [0.0, 0.0, 0.0]\nmax = [0.3, 0.3, 0.3]",
                                      obstacle=obstacle) if dim == 3 else
                      POOL_2D.format(frames=1) + "[[obstacle]]\n" + obstacle + "\n")
-    out = tmp_path / "out"
-    for args in (["validate", str(scene)], ["run", str(scene), "--out", str(out)]):
-        result = CliRunner().invoke(main, args)
-        assert result.exit_code == 2, result.output
-        lines = result.output.strip().splitlines()
-        assert len(lines) == 1 and "Traceback" not in result.output, result.output
-        assert f"{scene}: {key}" in lines[0] and fragment in lines[0], lines[0]
-    assert not out.exists()
+    assert_refused(scene, key, fragment, tmp_path / "out")
 
 
 def test_scenes_without_turning_keep_their_identity():
