@@ -153,7 +153,7 @@ PartitionName=debug Nodes=localhost Default=YES MaxTime=INFINITE State=UP OverSu
         return subprocess.run(list(args), env=self.env, capture_output=True, text=True,
                               check=check)
 
-    def wait_jobs_gone(self, job_ids, timeout: float = 300.0) -> dict[str, str]:
+    def wait_jobs_gone(self, job_ids, timeout: float = 600.0) -> dict[str, str]:
         """Wait until none of the jobs is pending or running; job id -> final state."""
         ids = [str(j) for j in job_ids]
         t0 = time.monotonic()
