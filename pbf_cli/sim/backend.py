@@ -129,15 +129,6 @@ def fast_math(mode: str) -> bool:
     return mode == "native"
 
 
-def apply_determinism(mode: str = DETERMINISM) -> None:
-    """Compile the kernels compiled from now on in `mode` (Taichi reads fast_math from its
-    config at each kernel's compilation: the paired benchmarks run two checkouts' modes side
-    by side in one process this way)."""
-    import taichi as ti
-
-    ti.lang.impl.current_cfg().fast_math = fast_math(mode)
-
-
 def determinism_record() -> dict:
     """What a run's bytes depend on, for the manifest (pbf verify names a difference): the
     determinism mode the kernels compiled in, pbf's and Taichi's versions and Taichi's arch,
