@@ -150,6 +150,8 @@ def seed_positions(scene: Scene, layout: Layout) -> tuple[np.ndarray, np.ndarray
         # y slowest, so the last points are the top layer
         positions.append(pts[:count])
         velocities.append(np.tile(np.asarray(block.velocity, dtype=np.float64), (count, 1)))
+    if not positions:  # emitters only: the run starts with no fluid
+        return np.zeros((0, dim)), np.zeros((0, dim))
     pos = np.concatenate(positions)
     if scene.fluid.jitter > 0:
         pos += scene.fluid.jitter * d * jitter_unit(scene.scene.seed, pos.shape)

@@ -83,7 +83,9 @@ class PlyExporter:
             elif name == "density":
                 attrs["density"] = (state["density_ratio"] * self.rest_density).astype(np.float32)
             elif name == "id":
-                attrs["id"] = np.arange(len(state["positions"]), dtype=np.int32)
+                ids = state.get("ids")  # a changing count carries its own (sorted, stable)
+                attrs["id"] = (np.arange(len(state["positions"]), dtype=np.int32) if ids is None
+                               else np.asarray(ids, dtype=np.int32))
         return encode_ply(state["positions"], attrs)
 
     def write(self, index: int, state: dict[str, np.ndarray]) -> tuple[str, str]:

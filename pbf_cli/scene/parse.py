@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from .schema import (
     TARGET_RELAXATION,
     WALLS,
     Box,
+    Domain,
     Fluid,
     Oscillate,
     Output,
@@ -32,6 +34,8 @@ from .schema import (
     WallFriction,
     coarse_by_default,
 )
+from .inflow import WHEN_FULL
+from .parse_flow import check_open_faces, parse_emitters, parse_open_faces, parse_sinks
 from .shapes import BLOCK_SHAPES, parse_obstacles, parse_shaped_block
 from .table import _box, _kind, _number, _Table
 
@@ -69,7 +73,8 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
         raise SceneError(src, "", f"TOML syntax error: {e}") from None
     root = _Table(src, "", data)
     # A misspelt table is reported as such, not as the missing table it was meant to be.
-    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle"]
+    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle",
+                  "emitter", "sink"]
     for name in data:
         if name not in root.known:
             raise root.error(name, "unknown key (check the spelling); known tables: "
@@ -91,12 +96,17 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     t = root.table("domain")
     if t is None:
         raise SceneError(src, "domain", "missing: expected a [domain] table with min and max")
-    domain = _box(t, dim)
+    box = _box(t, dim)
+    domain = Domain(box.min, box.max, parse_open_faces(t, dim))
     t.done()
 
-    fluid = _fluid(root, src, dim, domain)
+    emitters = parse_emitters(root, src, dim, domain)
+    sinks = parse_sinks(root, src, dim, domain)
+    fluid = _fluid(root, src, dim, domain, has_emitters=bool(emitters))
     obstacles = parse_obstacles(root, src, dim, domain)
-    solver = _solver(root, src, dim, has_obstacles=bool(obstacles))
+    flow = bool(emitters or sinks or domain.open)
+    solver = _solver(root, src, dim, has_obstacles=bool(obstacles), has_flow=flow)
+    check_open_faces(src, domain.open, solver.gravity, bool(emitters))
     pusher = _pusher(root, dim, domain, fluid)
 
     t = root.table("output") or _Table(src, "output", {})
@@ -114,7 +124,10 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
                     surface=_surface(t, dim))
     t.done()
     root.done()
-    return Scene(info, domain, fluid, solver, pusher, output, obstacles, source=src)
+    if flow and "id" not in output.attributes:  # every frame of a changing count carries ids
+        output = dataclasses.replace(output, attributes=output.attributes + ("id",))
+    return Scene(info, domain, fluid, solver, pusher, output, obstacles, emitters, sinks,
+                 source=src)
 
 
 def _surface(t: _Table, dim: int) -> Surface | None:
@@ -130,7 +143,7 @@ def _surface(t: _Table, dim: int) -> Surface | None:
     return surface
 
 
-def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
+def _fluid(root: _Table, src: str, dim: int, domain: Box, has_emitters: bool = False) -> Fluid:
     t = root.table("fluid")
     if t is None:
         raise SceneError(src, "fluid", "missing: expected a [fluid] table")
@@ -142,7 +155,18 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
     spacing = t.float("spacing", None, lo=0.0, lo_open=True)
     rest_density = t.float("rest_density", 1000.0, lo=0.0, lo_open=True)
     jitter = t.float("jitter", 0.0, lo=0.0, hi=0.49)
+    max_particles = t.int("max_particles", None, lo=1, hi=2**31 - 1)
+    when_full = t.str("when_full", "stop", choices=WHEN_FULL)
+    if (max_particles is not None or t.has("when_full")) and not has_emitters:
+        raise t.error("max_particles" if max_particles is not None else "when_full",
+                      "a particle budget is for scenes with [[emitter]]: remove the key")
     raw_blocks = t.raw("block")
+    if raw_blocks is None and has_emitters:
+        if not has_d:
+            raise t.error("spacing", "a scene with no [[fluid.block]] (emitters only) needs "
+                                     "fluid.spacing: the lattice emitted fluid enters on")
+        t.done()
+        return Fluid((), None, spacing, rest_density, jitter, max_particles, when_full)
     if raw_blocks is None:
         raise t.error("block", "missing: expected one or more [[fluid.block]] tables")
     if not isinstance(raw_blocks, list) or not raw_blocks:
@@ -163,10 +187,12 @@ def _fluid(root: _Table, src: str, dim: int, domain: Box) -> Fluid:
                                f"{domain.min[a]}..{domain.max[a]})")
         blocks.append(b)
     t.done()
-    return Fluid(tuple(blocks), particles, spacing, rest_density, jitter)
+    return Fluid(tuple(blocks), particles, spacing, rest_density, jitter, max_particles,
+                 when_full)
 
 
-def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False) -> Solver:
+def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False,
+            has_flow: bool = False) -> Solver:
     t = root.table("solver") or _Table(src, "solver", {})
     # Fixed counts only for those who ask: `iterations` without an error target. Otherwise the
     # error target and CFL stepping are on, at the defaults unless the scene sets them.
@@ -192,7 +218,8 @@ def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False) -> So
         max_iterations=t.int("max_iterations", 50, lo=1, hi=10_000),
         reuse_denominators=t.bool("reuse_denominators", target),
         coarse_correction=t.bool("coarse_correction",
-                                 target and coarse_by_default(dim, has_obstacles)),
+                                 target and coarse_by_default(dim, has_obstacles)
+                                 and not has_flow),
         cfl=_cfl(t, None if fixed else DEFAULT_CFL),
         max_substeps=t.int("max_substeps", 256, lo=1, hi=100_000),
         guard=t.bool("guard", True),
@@ -200,6 +227,10 @@ def _solver(root: _Table, src: str, dim: int, has_obstacles: bool = False) -> So
     if kw["coarse_correction"] and has_obstacles:
         raise t.error("coarse_correction", "expected false (or no key) in a scene with "
                                            "[[obstacle]]: the coarse grid does not resolve them")
+    if kw["coarse_correction"] and has_flow:
+        raise t.error("coarse_correction", "expected false (or no key) in a scene with "
+                                           "emitters, sinks or open faces: the coarse grid's "
+                                           "particle lists are built for a fixed count")
     if kw["max_peak_error"] is not None and kw["max_density_error"] is None:
         raise t.error("max_peak_error", "expected solver.max_density_error as well (the peak "
                                         "bound is part of the error target; fixed mode has none)")

@@ -17,6 +17,7 @@ from typing import Any
 
 from ..geometry.motion import keyframe_segment, obstacle_pose, obstacle_turn
 from ..solver.model import AUTO_CFL, NUMERICS
+from .inflow import Emitter, Sink
 
 WALLS = ("x-", "x+", "y-", "y+", "z-", "z+")
 MAX_FRAMES = 10_000_000  # the largest scene.frames (and frame number anywhere)
@@ -44,6 +45,11 @@ class Box:
     @property
     def volume(self) -> float:
         return math.prod(self.size)
+
+
+@dataclass(frozen=True)
+class Domain(Box):
+    open: tuple[str, ...] = ()  # faces fluid leaves through ("x+", ...): no wall there
 
 
 @dataclass(frozen=True)
@@ -127,6 +133,10 @@ class Fluid:
     spacing: float | None = None  # initial lattice spacing [m]
     rest_density: float = 1000.0  # [kg/m^3]
     jitter: float = 0.0  # initial position jitter, fraction of the spacing, in [0, 0.5)
+    # The most particles a run with emitters holds at once; None = sim/flow.py's rule (what the
+    # emitters' schedules can put in over the scene, on top of the initial fluid).
+    max_particles: int | None = None
+    when_full: str = "stop"  # at max_particles: "stop" (the run fails) or "stop_emitting"
 
 
 @dataclass(frozen=True)
@@ -319,17 +329,24 @@ class Output:
 @dataclass(frozen=True)
 class Scene:
     scene: SceneInfo
-    domain: Box
+    domain: Domain
     fluid: Fluid
     solver: Solver
     pusher: Pusher | None
     output: Output
     obstacles: tuple[Obstacle, ...] = ()
+    emitters: tuple[Emitter, ...] = ()
+    sinks: tuple[Sink, ...] = ()
     source: str = dataclasses.field(default="<scene>", compare=False)
 
     @property
     def dim(self) -> int:
         return self.scene.dimension
+
+    @property
+    def has_flow(self) -> bool:
+        """Whether the particle count can change (emitters, sinks or open faces)."""
+        return bool(self.emitters or self.sinks or self.domain.open)
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as loaded, defaults resolved: what the manifest records."""
@@ -352,6 +369,13 @@ class Scene:
                 del block["shape"]["mesh_path"]
         if not d["obstacles"]:
             del d["obstacles"]
+        for key in ("emitters", "sinks"):  # absent = none: older scenes keep their hashes
+            if not d[key]:
+                del d[key]
+        if not d["domain"]["open"]:
+            del d["domain"]["open"]
+        if d["fluid"]["max_particles"] is None and d["fluid"]["when_full"] == "stop":
+            del d["fluid"]["max_particles"], d["fluid"]["when_full"]
         for o in d.get("obstacles", ()):
             del o["shape"]["mesh_path"]  # the mesh's SHA-256 is its identity, not where it is
             for key in ("angular_velocity", "pivot"):  # absent = not turning: same hashes

@@ -69,10 +69,16 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
             raise SceneError(scene.source, key, f"about {approx:.3g} particles would need more "
                              f"memory than this machine has; use a larger spacing")
     layout = layout or plan_layout(scene)
-    if layout.particles < 1:
+    if layout.particles < 1 and not (scene.emitters and not scene.fluid.blocks):
         raise SceneError(scene.source, key, "the blocks hold no particle at this spacing; "
                                             "use a smaller spacing or larger blocks")
-    need = estimate_memory(scene.dim, layout.particles, layout.spacing, scene.solver.kernel_ratio,
+    count = layout.particles
+    if scene.has_flow:  # the fields hold the budget (sim/flow.py)
+        from .flow import plan_flow
+
+        count = plan_flow(scene, layout.particles, layout.spacing).capacity
+        key = "fluid.max_particles"
+    need = estimate_memory(scene.dim, count, layout.spacing, scene.solver.kernel_ratio,
                            scene.domain.size, scene.solver.vorticity is not None)
     if scene.obstacles:
         from ..geometry.solids import obstacle_memory
@@ -80,7 +86,7 @@ def check_capacity(scene: Scene, layout: Layout | None = None) -> tuple[Layout, 
         need += obstacle_memory(scene, layout.spacing, scene.solver.kernel_ratio * layout.spacing)
     have = machine_memory()
     if need > 0.8 * have:
-        raise SceneError(scene.source, key, f"{layout.particles} particles need about "
+        raise SceneError(scene.source, key, f"{count} particles need about "
                          f"{need / 2**30:.1f} GiB, more than this machine's "
                          f"{have / 2**30:.1f} GiB (or its memory limit) allows")
     return layout, need

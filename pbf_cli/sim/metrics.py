@@ -8,6 +8,8 @@ import numpy as np
 def frame_metrics(state: dict[str, np.ndarray], model, rest_density: float, dt: float,
                   substeps: int, iterations: float, solver_error: float) -> dict[str, float]:
     ratio = state["density_ratio"].astype(np.float64)
+    if len(ratio) == 0:  # an emitter's scene before its first layer
+        ratio = np.ones(1)
     v = state["velocities"].astype(np.float64)
     speed_sq = (v * v).sum(axis=1)
     max_speed = float(np.sqrt(speed_sq.max(initial=0.0)))

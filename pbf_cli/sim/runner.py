@@ -99,9 +99,10 @@ def local_origin(scene: Scene) -> np.ndarray:
     """Where the solver's coordinates start: domain.min for a domain far from the origin (more
     than twice its own size away), else 0, so that such scenes run exactly as they always did.
     Obstacles' distance fields are built in world coordinates: scenes with obstacles are not
-    shifted (yet)."""
+    shifted (yet), nor scenes whose fluid comes and goes."""
     lo, hi = np.asarray(scene.domain.min, float), np.asarray(scene.domain.max, float)
-    far = np.abs(np.concatenate([lo, hi])).max() > 2.0 * (hi - lo).max() and not scene.obstacles
+    far = (np.abs(np.concatenate([lo, hi])).max() > 2.0 * (hi - lo).max() and not scene.obstacles
+           and not scene.has_flow)
     return lo if far else np.zeros_like(lo)
 
 
@@ -131,25 +132,41 @@ class Simulation:
 
             obstacles = obstacle_fields(scene, self.layout.spacing, self.model.h)
         lo, hi = self._local(scene.domain.min), self._local(scene.domain.max)
+        self.flow = None
+        flow_kw: dict = {}
+        if scene.has_flow:
+            from . import flow
+
+            plan = flow.plan_flow(scene, self.n, self.layout.spacing)
+            self.flow = flow.Flow(scene, plan, self.layout.spacing, self.n)
+            flow_kw = dict(capacity=plan.capacity, outlets=flow.outlets(scene),
+                           open_faces=flow.open_faces(scene),
+                           nozzles=flow.nozzles(scene, self.layout.spacing))
         self.solver = PBFSolver(self.model, self.n, s.gravity, lo, hi,
                                 terms_for(scene), seed=scene.scene.seed,
                                 boundary_jitter=s.boundary_jitter, obstacles=obstacles,
-                                turning=[o.turning for o in scene.obstacles])
+                                turning=[o.turning for o in scene.obstacles], **flow_kw)
         self.solver.set_state(positions - self.origin, velocities)
+        if self.flow is not None:
+            self.flow.send_nozzles(self.solver, 0.0)
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
         self.time = 0.0
         self.substep_floor = s.substeps  # error-target mode: fewest substeps the next frame takes
         self.bounds = Bounds.for_cfl(s.cfl) if s.guard else None
         self.boundary_speed = moving_speed(scene)
+        if self.flow is not None:
+            self.boundary_speed = max(self.boundary_speed, self.flow.boundary_speed())
         self.energy = Energy(self.model.rest_volume * scene.fluid.rest_density, s.gravity,
-                             scene.domain.min, scene.domain.max, self.n, self.boundary_speed)
+                             scene.domain.min, scene.domain.max, self.solver.n,
+                             self.boundary_speed)
         self._move_walls(0.0)
         if scene.obstacles:
             self.solver.project_state()
         self.start_energy = self.energy(self.state())  # world coordinates, as every frame
         self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()
+        self._frame_start_books = self.flow.books.copy() if self.flow is not None else None
 
     # ------------------------------------------------------------------ stepping
     def _move_walls(self, t: float, t_from: float | None = None) -> None:
@@ -181,6 +198,7 @@ class Simulation:
         that appears within a substep (a position correction divided by dt) is not a reason to
         redo it: a smaller dt would only turn the same correction into a larger speed."""
         s = self.scene.solver
+        self._frame_start_books = self.flow.books.copy() if self.flow is not None else None
         if not s.error_target:
             step = self._integrate_frame(s.substeps)
         else:
@@ -195,6 +213,8 @@ class Simulation:
                     raise AccuracyError(self._missed_target(step))
                 floor, attempts = min(2 * step.substeps, s.max_substeps), attempts + 1
                 self.solver.restore(start)
+                if self.flow is not None:
+                    self.flow.books = self._frame_start_books.copy()
                 self._move_walls(self.frame * self.frame_dt)
             step.attempts = attempts
             raise_above = min(RAISE_ABOVE, 0.5 * s.max_iterations)
@@ -205,6 +225,8 @@ class Simulation:
             self.substep_floor = floor
         self.frame += 1
         self.time = self.frame * self.frame_dt
+        if self.flow is not None:  # particles came and went since the last neighbour search
+            self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()
         return step
 
@@ -228,8 +250,12 @@ class Simulation:
             dt = left / n_left
             begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
             self._move_walls(t0 + elapsed, t0 + begun)
+            if self.flow is not None:
+                self.flow.before_substep(self.solver, t0 + begun, t0 + elapsed)
             done = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations,
                                     s.max_peak_error)
+            if self.flow is not None:
+                self.flow.after_substep(self.solver)
             error = done.error
             total, taken, met = total + done.corrections, taken + 1, met and done.met
             local += done.local_passes
@@ -239,7 +265,7 @@ class Simulation:
             if n_left == 1:
                 break
         if error < 0.0:  # fixed iterations: the step does not read the sum, read it once here
-            error = float(self.solver.compression_sum[None]) * 1e-9 / self.n
+            error = float(self.solver.compression_sum[None]) * 1e-9 / self.solver.live_n
         return FrameStep(taken, total / taken, error, met, cfl, dt, missed=missed,
                          local_passes=local / taken)
 
@@ -261,7 +287,11 @@ class Simulation:
         """Stop (AccuracyError) before a frame that leaves the stability bounds is written."""
         if self.bounds is None:
             return
-        gain = self.energy.gain(self.energy(state), self.start_energy)
+        energy = self.energy(state)
+        if self.flow is not None:  # what came in through emitters and left through outlets
+            b = self.flow.books
+            energy -= self.energy.mass * (b.energy_in - b.energy_out)
+        gain = self.energy.gain(energy, self.start_energy)
         broken = violation(stats, gain, self.bounds)
         if broken is None:
             return
@@ -286,6 +316,8 @@ class Simulation:
         """What a checkpoint holds: the solver's internal-order state (local coordinates, with
         their origin), frame, time and walls."""
         snap = self.solver.snapshot()
+        if self.flow is not None:
+            snap.update(self.flow.books.as_arrays())
         snap.update(frame=self.frame, time=self.time, substep_floor=self.substep_floor,
                     origin=tuple(float(x) for x in self.origin),
                     walls_min=tuple(float(x) for x in self.solver.box_lo.to_numpy() + self.origin),
@@ -294,7 +326,16 @@ class Simulation:
 
     def restore(self, snap: dict) -> None:
         """Continue from a snapshot (a checkpoint): the next frames are bit-identical."""
-        if snap["positions"].shape != (self.n, self.scene.dim):
+        if self.flow is not None:
+            from .flow import FlowBooks
+
+            if snap["positions"].shape[0] > self.solver.n or \
+                    snap["positions"].shape[1:] != (self.scene.dim,):
+                raise ValueError(f"checkpoint holds {snap['positions'].shape[0]} particles in "
+                                 f"{snap['positions'].shape[1]}D, the scene's budget "
+                                 f"{self.solver.n} in {self.scene.dim}D")
+            self.flow.books = FlowBooks.from_arrays(snap)
+        elif snap["positions"].shape != (self.n, self.scene.dim):
             raise ValueError(f"checkpoint holds {snap['positions'].shape[0]} particles in "
                              f"{snap['positions'].shape[1]}D, the scene {self.n} in "
                              f"{self.scene.dim}D")
@@ -306,6 +347,9 @@ class Simulation:
         self.time = self.frame * self.frame_dt
         self.substep_floor = int(snap.get("substep_floor") or self.scene.solver.substeps)
         self._move_walls(self.time)
+        if self.flow is not None:
+            self.flow.send_nozzles(self.solver, self.time)
+            self._frame_start_books = self.flow.books.copy()
 
     def check_state(self, state: dict[str, np.ndarray]) -> None:
         pos = state["positions"]
@@ -354,6 +398,11 @@ class Simulation:
                                       step.iterations if step else 0.0,
                                       step.error if step else -1.0)
         stats["attempts"] = step.attempts if step else 0
+        if self.flow is not None:
+            before = self._frame_start_books if step is not None else self.flow.books
+            stats["particles"] = int(len(state["positions"]))
+            stats["emitted"] = self.flow.emitted - int(before.emitted.sum())
+            stats["removed"] = self.flow.removed - int(before.removed.sum())
         stats["mode"] = "error_target" if s.error_target else "fixed"
         stats["guard"] = self.bounds.as_dict() if self.bounds is not None else None
         return stats

@@ -69,6 +69,10 @@ def describe(scene: Scene, layout: Layout, memory: int) -> tuple[list[str], list
 
         lines += describe_obstacles(scene, layout.spacing, model.h)
         lines.append(f"removed:     {layout.removed} lattice points inside obstacles (not seeded)")
+    if scene.has_flow:
+        from .flow import describe_flow
+
+        lines += describe_flow(scene, layout, mass, memory)
     warnings, _ = preflight(scene, layout)
     return lines, warnings
 
@@ -79,7 +83,9 @@ def preflight(scene: Scene, layout: Layout) -> tuple[list[str], str | None]:
     s = scene.solver
     dt = 1.0 / (scene.scene.fps * s.substeps)
     warnings, refusal = [], None
-    depth = max(b.size[1] for b in scene.fluid.blocks)
+    # emitted fluid may fill the tank: count its whole height
+    full = scene.domain.size[1] if scene.emitters else 0.0
+    depth = max([b.size[1] for b in scene.fluid.blocks] + [full])
     g = math.sqrt(sum(x * x for x in s.gravity))
     if not s.error_target:  # the error target iterates (and redoes frames) until it holds
         est = estimated_compression(g, dt, layout.spacing, depth, s.iterations)
@@ -96,7 +102,8 @@ def preflight(scene: Scene, layout: Layout) -> tuple[list[str], str | None]:
     # A particle falling the height of the fluid reaches sqrt(2 g H); a substep that moves it more
     # than a spacing (CFL > 1) stays finite but is inaccurate (measured: CFL 10-30 at 24 fps
     # with one substep, speeds several times the physical ones).
-    top = max(b.max[1] for b in scene.fluid.blocks) - scene.domain.min[1]
+    top = max([b.max[1] for b in scene.fluid.blocks]
+              + [scene.domain.max[1] if scene.emitters else -math.inf]) - scene.domain.min[1]
     courant = math.sqrt(2.0 * g * top) * dt / layout.spacing
     if s.cfl is None and courant > 1.0:
         warnings.append(f"solver.substeps: at dt = {dt * 1e3:.3g} ms a particle falling {top:g} m "

@@ -44,12 +44,23 @@ MARCH_STEPS = 16  # sphere-tracing steps per obstacle and move (then it stops wh
 @ti.data_oriented
 class Boundary:
     def __init__(self, model: Model, domain_min, domain_max, seed: int = 0,
-                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=(), turning=()):
+                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=(), turning=(),
+                 open_faces=(), nozzles=()):
         """obstacles: (origin, cell, shape, values) per obstacle, values (points, dim + 1):
         signed distance and unit outward gradient on the grid (C order); turning: per
-        obstacle, whether it turns (else it only translates); none = none turns."""
+        obstacle, whether it turns (else it only translates); none = none turns. open_faces:
+        (axis, side) of the tank faces with no wall; nozzles: the emitters' surfaces
+        (solver/flow.py's Nozzle), each a piston the fluid cannot pass behind."""
         dim = model.dim
         self.dim = dim
+        # per axis: whether its lower / upper face is open (no wall, no wall density)
+        self.open_lo = tuple((a, -1) in open_faces for a in range(dim))
+        self.open_hi = tuple((a, 1) in open_faces for a in range(dim))
+        self.nozzles = tuple(nozzles)
+        self.n_nozzles = len(self.nozzles)
+        if self.n_nozzles:
+            self.nozzle_centre = ti.Vector.field(dim, ti.f32, self.n_nozzles)
+            self.nozzle_piston = ti.field(ti.f32, self.n_nozzles)  # the piston ahead of it [m]
         self.h, self.spacing = float(model.h), float(model.spacing)
         self.rest_volume = float(model.rest_volume)
         self.seed = int(seed) & 0xFFFFFFFF
@@ -109,6 +120,11 @@ class Boundary:
                 self.rot.from_numpy(arrays[3])
             self._shifts = key
 
+    def set_nozzles(self, centres, pistons) -> None:
+        """The emitters' centres now and how far ahead of each its piston is [m]."""
+        self.nozzle_centre.from_numpy(np.ascontiguousarray(centres, dtype=np.float32))
+        self.nozzle_piston.from_numpy(np.ascontiguousarray(pistons, dtype=np.float32))
+
     def set_walls(self, lo, hi) -> None:
         walls = (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
         if walls != self._walls:  # a field write from Python costs a launch: only on a change
@@ -132,6 +148,9 @@ class Boundary:
         was: at the substep's start when `start` (the obstacles were where they were then),
         else at the current time."""
         x = self.project_into_box(x_to, pid, tick, iteration)
+        if ti.static(self.n_nozzles > 0):
+            for e in ti.static(range(self.n_nozzles)):
+                x = self.ahead_of_nozzle(e, x)
         if ti.static(self.n_obstacles > 0):
             for o in ti.static(range(self.n_obstacles)):
                 if ti.static(self.turning[o]):
@@ -180,6 +199,10 @@ class Boundary:
         near = 0
         for a in ti.static(range(self.dim)):
             s_lo, s_hi = x[a] - lo[a], hi[a] - x[a]
+            if ti.static(self.open_lo[a]):  # no wall there: never the nearer
+                s_lo = self.h * 4.0 + ti.abs(s_hi)
+            if ti.static(self.open_hi[a]):
+                s_hi = self.h * 4.0 + ti.abs(s_lo)
             dist[a] = ti.max(s_lo, 0.0)
             side[a] = 1.0
             if s_hi < s_lo:
@@ -231,10 +254,12 @@ class Boundary:
         """Projects a position back inside the walls, jittered inward by a counter-based hash."""
         lo, hi = self.box_lo[None], self.box_hi[None]
         for a in ti.static(range(self.dim)):
-            if x[a] < lo[a] + self.contact:
-                x[a] = lo[a] + self.contact + self.wall_jitter(pid, tick, iteration, a)
-            if x[a] > hi[a] - self.contact:
-                x[a] = hi[a] - self.contact - self.wall_jitter(pid, tick, iteration, a)
+            if ti.static(not self.open_lo[a]):
+                if x[a] < lo[a] + self.contact:
+                    x[a] = lo[a] + self.contact + self.wall_jitter(pid, tick, iteration, a)
+            if ti.static(not self.open_hi[a]):
+                if x[a] > hi[a] - self.contact:
+                    x[a] = hi[a] - self.contact - self.wall_jitter(pid, tick, iteration, a)
         return x
 
     @ti.func
@@ -244,12 +269,41 @@ class Boundary:
         only along their normals, so v_t is already relative to the wall."""
         lo, hi = self.box_lo[None], self.box_hi[None]
         for a in ti.static(range(self.dim)):
-            if x[a] - lo[a] < self.spacing or hi[a] - x[a] < self.spacing:
+            near = False
+            if ti.static(not self.open_lo[a]):
+                near = x[a] - lo[a] < self.spacing
+            if ti.static(not self.open_hi[a]):
+                near = near or hi[a] - x[a] < self.spacing
+            if near:
                 normal = v[a]
                 v[a] = 0.0
                 v = v / (1.0 + self.friction_cf * v.norm() * dt / self.spacing)
                 v[a] = normal
         return v
+
+    # ------------------------------------------------------------------ emitters
+    @ti.func
+    def ahead_of_nozzle(self, e: ti.template(), x):
+        """An emitter's surface is a piston: a particle over its footprint that is less than
+        the piston's offset P ahead of it (and at most `depth` behind it) is moved out to P
+        along the normal. Fluid cannot flow back into the nozzle, and the newest layer moves
+        at least at the emitter's speed, so an emitter under water pushes the fluid above it
+        (the inflow is the schedule's, whatever the pressure)."""
+        kind, normal, axes, half, depth = ti.static(self.nozzles[e])
+        n = ti.Vector(normal)
+        r = x - self.nozzle_centre[e]
+        s = r.dot(n)
+        piston = self.nozzle_piston[e]
+        over = s < piston and s > -depth
+        if ti.static(kind == "disk"):
+            lateral = r - s * n
+            over = over and lateral.norm_sqr() <= half[0] * half[0]
+        else:
+            for k in ti.static(range(len(axes))):
+                over = over and ti.abs(r.dot(ti.Vector(axes[k]))) <= half[k]
+        if over:
+            x += (piston - s) * n
+        return x
 
     # ------------------------------------------------------------------ obstacles
     @ti.func

@@ -97,7 +97,7 @@ class DensityConstraint:
         if ti.static(self.terms.track_error):
             self.compression_sum[None] = 0
             self.compression_peak[None] = 0.0
-        for i in range(self.n):
+        for i in range(self.live()):
             constraint = self.update_lambda(nbrs, i, fresh)
             if ti.static(self.terms.track_error):
                 self.add_compression(constraint)
@@ -157,9 +157,9 @@ class DensityConstraint:
                               omega: ti.f32):
         """x_i += dp_i with the boundary projection (all dp first: Jacobi), and with
         Chebyshev on, the mix with the iterate before (omega)."""
-        for i in range(self.n):
+        for i in range(self.live()):
             self.deltas[i] = self.position_delta(nbrs, i)
-        for i in range(self.n):
+        for i in range(self.live()):
             x = self.boundary.project(self.predicted[i], self.predicted[i] + self.deltas[i],
                                       self.ids[i], tick, iteration, False)
             if ti.static(self.use_chebyshev):
@@ -168,7 +168,7 @@ class DensityConstraint:
 
     @ti.kernel
     def chebyshev_start(self):
-        for i in range(self.n):
+        for i in range(self.live()):
             self.iterate_now[i] = self.predicted[i]
             self.iterate_before[i] = self.predicted[i]
 
@@ -191,10 +191,10 @@ class DensityConstraint:
         concurrent stores store the same value, and each list entry is then handled on its
         own: the lists' order (atomic) changes nothing."""
         capacity = ti.static(nbrs.shape[0] // self.n)
-        for i in range(self.n):
+        for i in range(self.live()):
             self.marks[i] = ti.select(self.density_ratio[i] - 1.0 > peak, 1, 0)
         for ring in ti.static(range(1, LOCAL_RINGS + 2)):
-            for i in range(self.n):
+            for i in range(self.live()):
                 if self.marks[i] == ring:
                     for k in range(self.grid.neighbour_count[i]):
                         j = nbrs[i * capacity + k]
@@ -203,7 +203,7 @@ class DensityConstraint:
         for _ in range(1):  # a serial store between the parallel loops
             self.list_sizes[0] = 0
             self.list_sizes[1] = 0
-        for i in range(self.n):
+        for i in range(self.live()):
             ring = self.marks[i]
             if ring > 0 and ring <= LOCAL_RINGS + 1:
                 self.moving[ti.atomic_add(self.list_sizes[0], 1)] = i
@@ -218,7 +218,7 @@ class DensityConstraint:
             self.update_lambda(nbrs, self.remeasured[k], False)
         self.compression_sum[None] = 0
         self.compression_peak[None] = 0.0
-        for i in range(self.n):
+        for i in range(self.live()):
             self.add_compression(ti.max(self.density_ratio[i] - 1.0, 0.0))
 
     @ti.kernel

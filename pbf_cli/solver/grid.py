@@ -22,8 +22,12 @@ LANES = 8  # neighbour lists are read in whole vectors of this many slots (AVX2,
 
 @ti.data_oriented
 class NeighbourGrid:
-    def __init__(self, dim: int, n: int, h: float, origin, extent, capacity: int):
+    def __init__(self, dim: int, n: int, h: float, origin, extent, capacity: int, count=None):
+        """n: the particles the fields hold; count: the solver's live count (a 0-d field)
+        where it can change (solver/flow.py), else None: all n are live."""
         self.dim, self.n, self.h = dim, n, float(h)
+        self.count = count
+        self.dynamic = count is not None
         self.origin = [float(o) for o in origin]
         self.cells = [max(int(math.ceil(e / h)), 1) for e in extent]
         self.dense, self.table_size = cell_table_size(n, math.prod(self.cells))
@@ -54,6 +58,13 @@ class NeighbourGrid:
         self.capacity = capacity
 
     @ti.func
+    def live(self):
+        n = self.n
+        if ti.static(self.dynamic):
+            n = self.count[None]
+        return n
+
+    @ti.func
     def cell_of(self, x):
         c = ti.Vector.zero(ti.i32, self.dim)
         for a in ti.static(range(self.dim)):
@@ -78,7 +89,7 @@ class NeighbourGrid:
     @ti.kernel
     def count_cell_keys(self, positions: ti.template()):
         """Each particle's slot, and the particles per slot (the last sort left the counts 0)."""
-        for i in range(self.n):
+        for i in range(self.live()):
             key = self.key_of(self.cell_of(positions[i]))
             self.keys[i] = key
             ti.atomic_add(self.table_count[key], 1)  # integer: the total is order-free
@@ -96,7 +107,7 @@ class NeighbourGrid:
                 start += self.table_count[k]
                 self.table_count[k] = 0
             self.table_start[self.table_size] = start
-            for i in range(self.n):
+            for i in range(self.live()):
                 key = self.keys[i]
                 slot = self.cursor[key]
                 self.cursor[key] = slot + 1
@@ -124,7 +135,7 @@ class NeighbourGrid:
         capacity = ti.static(neighbours.shape[0] // self.n)
         last = ti.static(self.dim - 1)
         self.max_neighbours[None] = 0
-        for i in range(self.n):
+        for i in range(self.live()):
             xi = positions[i]
             ci = self.cell_of(xi)
             count = 0

@@ -11,7 +11,7 @@ class OptionalTerms:
     @ti.kernel
     def compute_vorticity(self, nbrs: ti.template()):
         """omega_i = sum_j V_j v_ij x grad_j W_ij (eq. 15)."""
-        for i in range(self.n):
+        for i in range(self.live()):
             omega = ti.Vector.zero(ti.f32, 3 if ti.static(self.dim == 3) else 1)
             self.vorticity[i] = self.pair_sum(nbrs, self.predicted, i, omega, self.omega_term,
                                               True)
@@ -31,7 +31,7 @@ class OptionalTerms:
     @ti.kernel
     def apply_vorticity_confinement(self, nbrs: ti.template(), dt: ti.f32):
         """f_i = epsilon (N x omega_i), N = eta/|eta|, eta = grad |omega| (eq. 16)."""
-        for i in range(self.n):
+        for i in range(self.live()):
             eta = self.pair_sum(nbrs, self.predicted, i, ti.Vector.zero(ti.f32, self.dim),
                                 self.eta_term, True)
             if eta.norm() > 1e-9:
@@ -45,7 +45,7 @@ class OptionalTerms:
                 self.deltas[i] = dt * self.terms.vorticity_epsilon * force
             else:
                 self.deltas[i] = ti.zero(eta)
-        for i in range(self.n):
+        for i in range(self.live()):
             self.velocities[i] += self.deltas[i]
 
     @ti.func
@@ -55,11 +55,11 @@ class OptionalTerms:
     @ti.kernel
     def apply_xsph_viscosity(self, nbrs: ti.template()):
         """v_i += c sum_j V_j (v_j - v_i) W_ij (eq. 17, volume-weighted)."""
-        for i in range(self.n):
+        for i in range(self.live()):
             dv = self.pair_sum(nbrs, self.predicted, i, ti.Vector.zero(ti.f32, self.dim),
                                self.xsph_term, False)
             self.deltas[i] = self.terms.viscosity_c * dv
-        for i in range(self.n):
+        for i in range(self.live()):
             self.velocities[i] += self.deltas[i]
 
     @ti.func

@@ -17,6 +17,7 @@ import taichi as ti
 from .boundary import Boundary
 from .coarse import CoarseCorrection
 from .constraint import DensityConstraint
+from .flow import FlowPhases
 from .grid import NeighbourGrid
 from .model import (
     Model,
@@ -57,14 +58,20 @@ class Terms:
 
 
 @ti.data_oriented
-class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
+class PBFSolver(DensityConstraint, OptionalTerms, PairLoop, FlowPhases):
     """The particle state (fields in cell order), the phases of a substep, and state in and
-    out. Parameters are the Model (model.py) and Terms; nothing here is global."""
+    out. Parameters are the Model (model.py) and Terms; nothing here is global.
+
+    With `capacity` the count can change (emitters, sinks, open faces: flow.py): the fields
+    hold `capacity` particles, the first n of them live at the start."""
 
     def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
-                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=(), turning=()):
+                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=(), turning=(),
+                 capacity: int | None = None, outlets=(), open_faces=(), nozzles=()):
         dim = model.dim
-        self.model, self.dim, self.n, self.terms = model, dim, n, terms
+        n_live = n
+        self.dynamic = capacity is not None
+        self.model, self.dim, self.n, self.terms = model, dim, capacity or n, terms
         self.h, self.spacing = float(model.h), float(model.spacing)
         self.rest_volume = float(model.rest_volume)
         self.epsilon = float(model.epsilon)
@@ -91,6 +98,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
             # value, mapped by the rest denominator (a bare k would be in 1/m, scale-bound).
             self.tensile_scale = float(1.0 / (model.rest_grad_sq + model.epsilon))
 
+        n = self.n
         self.positions = ti.Vector.field(dim, ti.f32, n)
         self.predicted = ti.Vector.field(dim, ti.f32, n)
         self.velocities = ti.Vector.field(dim, ti.f32, n)
@@ -116,11 +124,15 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
         if terms.vorticity_epsilon is not None:
             self.vorticity = ti.Vector.field(3 if dim == 3 else 1, ti.f32, n)
         extent = [b - a for a, b in zip(domain_min, domain_max)]
+        if self.dynamic:
+            self._allocate_flow(n_live, outlets, open_faces)
         self.grid = NeighbourGrid(dim, n, model.h, domain_min, extent,
-                                  capacity=neighbour_capacity(model.rest_neighbours))
+                                  capacity=neighbour_capacity(model.rest_neighbours),
+                                  count=self.count if self.dynamic else None)
         self.boundary = Boundary(model, domain_min, domain_max, seed=seed,
                                  boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
-                                 obstacles=obstacles, turning=turning)
+                                 obstacles=obstacles, turning=turning, open_faces=open_faces,
+                                 nozzles=[z.as_static() for z in nozzles])
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
@@ -140,23 +152,58 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
             coarse=CoarseStart(self, self.coarse, self.two_level) if self.coarse else None,
             local=LocalPeakPasses() if self.two_level else None)
 
+    @property
+    def live_n(self) -> int:
+        """Live particles now (host side; never below 1, for means)."""
+        return max(self.live_count, 1) if self.dynamic else self.n
+
+    @ti.func
+    def live(self):
+        """The particles the loops run over: all n, or the live count where it can change."""
+        n = self.n
+        if ti.static(self.dynamic):
+            n = self.count[None]
+        return n
+
+    def _full(self, a: np.ndarray, dtype) -> np.ndarray:
+        """A live-length array padded to the fields' capacity (dynamic counts)."""
+        a = np.ascontiguousarray(a, dtype=dtype)
+        if not self.dynamic or len(a) == self.n:
+            return a
+        out = np.zeros((self.n,) + a.shape[1:], dtype=dtype)
+        out[: len(a)] = a
+        return out
+
     def set_state(self, positions: np.ndarray, velocities: np.ndarray, ids: np.ndarray | None = None):
-        self.positions.from_numpy(np.ascontiguousarray(positions, dtype=np.float32))
-        self.velocities.from_numpy(np.ascontiguousarray(velocities, dtype=np.float32))
         if ids is None:
-            ids = np.arange(self.n, dtype=np.int32)
-        self.ids.from_numpy(np.ascontiguousarray(ids, dtype=np.int32))
+            ids = np.arange(len(positions), dtype=np.int32)
+        if self.dynamic:
+            self.live_count = len(positions)
+            self.count[None] = self.live_count
+        self.positions.from_numpy(self._full(positions, np.float32))
+        self.velocities.from_numpy(self._full(velocities, np.float32))
+        self.ids.from_numpy(self._full(ids, np.int32))
 
     def set_walls(self, lo, hi) -> None:
         self.boundary.set_walls(lo, hi)
 
+    def _live_arrays(self, *fields) -> list[np.ndarray]:
+        k = self.live_count if self.dynamic else self.n
+        return [f.to_numpy()[:k] for f in fields]
+
     def state(self) -> dict[str, np.ndarray]:
-        """Positions, velocities and density ratios in particle-id order (float32)."""
-        ids = self.ids.to_numpy()
+        """Positions, velocities and density ratios in particle-id order (float32), and the
+        ids where the count can change (then ids are not 0..n-1)."""
+        ids, *arrays = self._live_arrays(self.ids, self.positions, self.velocities,
+                                         self.density_ratio)
+        names = ("positions", "velocities", "density_ratio")
+        if self.dynamic:
+            order = np.argsort(ids, kind="stable")
+            out = {name: a[order] for name, a in zip(names, arrays)}
+            out["ids"] = ids[order]
+            return out
         out = {}
-        for name, f in (("positions", self.positions), ("velocities", self.velocities),
-                        ("density_ratio", self.density_ratio)):
-            a = f.to_numpy()
+        for name, a in zip(names, arrays):
             b = np.empty_like(a)
             b[ids] = a
             out[name] = b
@@ -165,15 +212,16 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
     def snapshot(self) -> dict:
         """The full state between substeps in *internal* (cell-sorted) order, plus the jitter
         counter: restoring exactly this continues a run bit for bit (checkpoints)."""
-        return {"positions": self.positions.to_numpy(), "velocities": self.velocities.to_numpy(),
-                "ids": self.ids.to_numpy(), "density_ratio": self.density_ratio.to_numpy(),
-                "tick": self.tick}
+        positions, velocities, ids, ratio = self._live_arrays(
+            self.positions, self.velocities, self.ids, self.density_ratio)
+        return {"positions": positions, "velocities": velocities, "ids": ids,
+                "density_ratio": ratio, "tick": self.tick}
 
     def restore(self, snap: dict) -> None:
         """Inverse of snapshot(); `predicted` equals `positions` after a committed substep."""
         self.set_state(snap["positions"], snap["velocities"], snap["ids"])
         self.predicted.copy_from(self.positions)
-        self.density_ratio.from_numpy(np.ascontiguousarray(snap["density_ratio"], dtype=np.float32))
+        self.density_ratio.from_numpy(self._full(snap["density_ratio"], np.float32))
         self.tick = int(snap["tick"])
 
 
@@ -213,7 +261,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
     @ti.kernel
     def predict_positions(self, dt: ti.f32, tick: ti.u32):
         g = ti.Vector(self.gravity)
-        for i in range(self.n):
+        for i in range(self.live()):
             self.velocities[i] += dt * g
             x = self.positions[i] + dt * self.velocities[i]
             self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0, True)
@@ -222,7 +270,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
     def project_state(self):
         """The positions put where the boundary admits them (lattice points seeded within half
         a spacing of an obstacle move out to it) before the first frame is written."""
-        for i in range(self.n):
+        for i in range(self.live()):
             self.positions[i] = self.boundary.project(self.positions[i], self.positions[i],
                                                       self.ids[i], 0, 0, False)
 
@@ -233,12 +281,12 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
     def reorder_by_cell(self, order: ti.template()):
         """Particle state into cell order: one loop gathers every field, one copies it back
         (a loop per field and pass cost a dispatch each, ~35-80 us here)."""
-        for k in range(self.n):
+        for k in range(self.live()):
             self.scratch_positions[k] = self.positions[order[k]]
             self.scratch_predicted[k] = self.predicted[order[k]]
             self.scratch_velocities[k] = self.velocities[order[k]]
             self.scratch_ids[k] = self.ids[order[k]]
-        for k in range(self.n):
+        for k in range(self.live()):
             self.positions[k] = self.scratch_positions[k]
             self.predicted[k] = self.scratch_predicted[k]
             self.velocities[k] = self.scratch_velocities[k]
@@ -246,24 +294,24 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
 
     @ti.kernel
     def update_velocities(self, dt: ti.f32):
-        for i in range(self.n):
+        for i in range(self.live()):
             v = (self.predicted[i] - self.positions[i]) / dt
             self.velocities[i] = self.boundary.friction(self.predicted[i], v, dt)
 
     @ti.kernel
     def measure_max_speed_sq(self):
         self.max_speed_sq[None] = 0.0
-        for i in range(self.n):
+        for i in range(self.live()):
             ti.atomic_max(self.max_speed_sq[None], self.velocities[i].norm_sqr())
 
     @ti.kernel
     def commit_positions(self):
-        for i in range(self.n):
+        for i in range(self.live()):
             self.positions[i] = self.predicted[i]
 
     @ti.kernel
     def compute_densities(self, nbrs: ti.template()):
-        for i in range(self.n):
+        for i in range(self.live()):
             density, _ = self.boundary.terms(self.positions[i])
             density += self.self_density
             self.density_ratio[i] = self.pair_sum(nbrs, self.positions, i, density,

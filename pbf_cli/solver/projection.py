@@ -154,7 +154,7 @@ class ConstraintProjection:
             can_stop = max_error is not None and used >= min_iterations
             if cheb is not None or can_stop or self.local is not None:
                 # reading the sum is a sync and a launch: only where it is used
-                mean, peak = s.compression_sum[None] * 1e-9 / s.n, s.compression_peak[None]
+                mean, peak = s.compression_sum[None] * 1e-9 / s.live_n, s.compression_peak[None]
             if cheb is not None:
                 cheb.observe(mean, peak, after_local)
             if can_stop:
