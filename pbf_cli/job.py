@@ -50,6 +50,7 @@ class JobResult:
     last_frame: int = 0
     resumed_from: int | None = None  # checkpoint frame, None = simulated from the start
     checkpoints: int = 0
+    flow: dict | None = None  # initial, emitted, removed, present (sim/flow.py balance)
 
 
 def frame_range(spec: str, scene_frames: int) -> tuple[int, int]:
@@ -198,7 +199,8 @@ class Job:
         ckpt, foreign = find_checkpoint(self.out, digest, at_most=gap, warn=warn)
         if ckpt is None and foreign and previous is None:
             raise OutputError(scene_mismatch(self.out, foreign[0], digest))
-        if ckpt is not None and ckpt.state["positions"].shape[0] != self.layout.particles:
+        if ckpt is not None and not self.scene.has_flow and \
+                ckpt.state["positions"].shape[0] != self.layout.particles:
             raise OutputError(f"--out {self.out}: checkpoint {ckpt.path.name} holds "
                               f"{ckpt.state['positions'].shape[0]} particles, the scene "
                               f"{self.layout.particles}")
@@ -253,6 +255,8 @@ class Job:
                     entry = {"frame": index, "file": name,
                              "time": round(index * sim.frame_dt, 12), "sha256": sha,
                              "wall_seconds": round(now - frame_start[0], 6), **stats}
+                    if sim.flow is not None:
+                        manifest.data["flow"] = sim.flow.balance(len(state["positions"]))
                     if obstacles:
                         from .io.obstacles import frame_poses
 
@@ -315,7 +319,8 @@ class Job:
                 raise JobInterrupted(stop.signum, sim.frame, last_checkpoint[1] if every else None)
         result = JobResult(totals["frames"], sim.n, time.perf_counter() - t0, totals["substeps"],
                            plan.first, plan.last, plan.start.frame if plan.start else None,
-                           totals["checkpoints"])
+                           totals["checkpoints"],
+                           sim.flow.balance(sim.solver.live_count) if sim.flow else None)
         self.on_event({"event": "done", "frames_written": result.frames_written,
                        "wall_seconds": round(result.wall_seconds, 6)})
         return result

@@ -7,8 +7,18 @@
 - torus.ply: a closed torus (major radius 0.12 m, minor 0.05 m), the fluid shape of
   configs/fill_3d.toml;
 - paddle_wheel.ply: four blades in a cross about the z axis (0.1625 m from the axis to a tip, a
-  blade 0.025 m thick and 0.3 m wide in z), the turning obstacle of configs/paddle_3d.toml.
+  blade 0.025 m thick and 0.3 m wide in z), the turning obstacle of configs/paddle_3d.toml;
+- glass.ply: a tumbler (outer radius 0.08 m, height 0.16 m, walls and bottom 0.02 m thick,
+  standing on y = 0 about the y axis), and spout.ply: a tap's spout (a tube of bore radius
+  0.03 m, walls 0.015 m, 0.1 m long, its mouth at y = 0), the obstacles of
+  configs/pour_3d.toml;
+- cylinder.ply: a vertical post (radius 0.05 m, 0.3 m tall, its base at y = 0), the obstacle
+  of configs/channel_3d.toml.
+
+`make_meshes.py glass.ply spout.ply` writes only those (others' bytes stay as committed).
 """
+
+import sys
 
 from pathlib import Path
 
@@ -52,9 +62,36 @@ def paddle_wheel(reach: float = 0.1625, thick: float = 0.025,
     return trimesh.Trimesh(np.array(v), np.array(faces), process=False)
 
 
+def _about_y(profile, sections: int = 48) -> trimesh.Trimesh:
+    """The closed solid swept by a (radius, height) profile about the y axis."""
+    mesh = trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=sections)
+    turn = trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0])  # z up -> y up
+    mesh.apply_transform(turn)
+    return mesh
+
+
+def glass(radius: float = 0.08, height: float = 0.16, wall: float = 0.02) -> trimesh.Trimesh:
+    return _about_y([(0.0, 0.0), (radius, 0.0), (radius, height), (radius - wall, height),
+                     (radius - wall, wall), (0.0, wall)])
+
+
+def spout(bore: float = 0.03, wall: float = 0.015, length: float = 0.1) -> trimesh.Trimesh:
+    r_in, r_out = bore, bore + wall
+    return _about_y([(r_in, 0.0), (r_out, 0.0), (r_out, length), (r_in, length), (r_in, 0.0)])
+
+
+def cylinder(radius: float = 0.05, height: float = 0.3) -> trimesh.Trimesh:
+    return _about_y([(0.0, 0.0), (radius, 0.0), (radius, height), (0.0, height)])
+
+
 if __name__ == "__main__":
-    for name, mesh in (("rock.ply", rock()), ("torus.ply", torus()),
-                       ("paddle_wheel.ply", paddle_wheel())):
+    meshes = (("rock.ply", rock), ("torus.ply", torus), ("paddle_wheel.ply", paddle_wheel),
+              ("glass.ply", glass), ("spout.ply", spout), ("cylinder.ply", cylinder))
+    wanted = set(sys.argv[1:]) or {name for name, _ in meshes}
+    for name, make in meshes:
+        if name not in wanted:
+            continue
+        mesh = make()
         assert mesh.is_watertight, name
         (HERE / name).write_bytes(mesh.export(file_type="ply", encoding="binary"))
         print(name, len(mesh.faces), "triangles", mesh.bounds.tolist())

@@ -123,7 +123,12 @@ def _run(scene, out, frames, arch, threads, overwrite, resume, log, quiet, verbo
                 report.close()
     if not quiet:
         rate = result.substeps / result.wall_seconds if result.wall_seconds > 0 else float("inf")
-        click.echo(f"wrote {result.frames_written} frames of {result.particles} particles to "
+        what = f"{result.particles} particles"
+        if result.flow is not None:
+            f = result.flow
+            what = (f"{f['present']} particles ({f['initial']} initial + {f['emitted']} emitted "
+                    f"- {f['removed']} removed)")
+        click.echo(f"wrote {result.frames_written} frames of {what} to "
                    f"{out} in {result.wall_seconds:.2f} s ({rate:.1f} substeps/s)")
 
 
@@ -237,14 +242,18 @@ class _progress:
             self.bar.__enter__()
 
     def __call__(self, r) -> None:
+        s = r.stats
+        if s.get("warning"):  # e.g. the emitters stopped at the particle budget
+            click.echo(f"warning: frame {r.frame}: {s['warning']}", err=True)
         if self.bar is not None:
             self.bar.update(1)
             return
-        s = r.stats
         click.echo(f"frame {r.frame}/{r.last_frame}  t={r.time:.3f} s  {r.wall_seconds:.2f} s  "
                    f"substeps {r.substeps}{' (redone)' if s.get('attempts', 1) > 1 else ''}  cfl {s['cfl']:.2f}  iterations {r.iterations:.1f}  "
                    f"error {s['solver_error']:.2e}  rho/rho0 mean "
-                   f"{s['mean_density_ratio']:.4f} max {s['max_density_ratio']:.4f}", err=True)
+                   f"{s['mean_density_ratio']:.4f} max {s['max_density_ratio']:.4f}"
+                   + (f"  particles {s['particles']} (+{s['emitted']} -{s['removed']})"
+                      if "particles" in s else ""), err=True)
 
     def close(self) -> None:
         if self.bar is not None:

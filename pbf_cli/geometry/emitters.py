@@ -64,7 +64,7 @@ def footprint(emitter, spacing: float) -> tuple[float, ...]:
     return tuple(0.5 * max(int(round(s / spacing)), 1) * spacing for s in emitter.size)
 
 
-def emitted_distance(emitter, t0: float, t1: float, steps: int = 4096) -> float:
+def emitted_distance(emitter, t0: float, t1: float) -> float:
     """The length of fluid [m] the schedule pushes through the surface between t0 and t1
     (the speed keyframes are linear: the trapezoid rule on their knots is exact)."""
     lo = max(t0, emitter.start)
@@ -74,17 +74,17 @@ def emitted_distance(emitter, t0: float, t1: float, steps: int = 4096) -> float:
     knots = sorted({lo, hi, *[t for t, _ in emitter.speed if lo < t < hi]})
     total = 0.0
     for a, b in zip(knots, knots[1:]):
-        total += 0.5 * (emitter.speed_at(a) + emitter.speed_at(b - 1e-12 * (b - a))) * (b - a)
+        total += 0.5 * (emitter.schedule(a) + emitter.schedule(b)) * (b - a)
     return total
 
 
 def planned_count(emitter, spacing: float, duration: float) -> int:
     """The most particles the emitter can put in over [0, duration]: a layer each time the
-    fluid has moved one spacing on, the first at its start, capped by its `count`."""
+    fluid has moved one spacing on, capped by its `count`."""
     per_layer = len(layer_offsets(emitter, spacing))
     distance = emitted_distance(emitter, 0.0, duration)
     if emitter.start > duration or distance <= 0.0:
         return 0
-    layers = int(math.floor(distance / spacing + 1e-9)) + 1
+    layers = int(math.floor(distance / spacing + 1e-9))
     total = layers * per_layer
     return min(total, emitter.count) if emitter.count is not None else total

@@ -88,6 +88,8 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
         "ids": np.ascontiguousarray(state["ids"], dtype=np.int32),
         "density_ratio": np.ascontiguousarray(state["density_ratio"], dtype=np.float32),
     }
+    flows = {k: np.asarray(v) for k, v in state.items() if k.startswith("flow_")}
+    arrays.update(flows)  # a changing count's books (sim/flow.py FlowBooks)
     path = d / checkpoint_name(frame)
     write_atomic(path, lambda f: np.savez(f, **arrays))
     behind = [p for f, p in list_checkpoints(out) if f <= frame]
@@ -116,9 +118,16 @@ def load_checkpoint(path: Path) -> Checkpoint:
         if data[k].shape != shape or data[k].dtype != dtype:
             raise CheckpointError(f"{path}: {k} has shape {data[k].shape} {data[k].dtype}, "
                                   f"expected {shape} {np.dtype(dtype)}")
-    if not np.array_equal(np.sort(data["ids"]), np.arange(n, dtype=np.int32)):
+    flows = {k: data[k] for k in data if k.startswith("flow_")}
+    if flows:  # a changing count: ids unique and below the next one to be given
+        ids = np.sort(data["ids"])
+        next_id = int(flows["flow_counters"][0]) if "flow_counters" in flows else -1
+        if len(ids) and (np.any(ids[1:] == ids[:-1]) or ids[0] < 0 or ids[-1] >= next_id):
+            raise CheckpointError(f"{path}: particle ids are not unique ids below {next_id}")
+    elif not np.array_equal(np.sort(data["ids"]), np.arange(n, dtype=np.int32)):
         raise CheckpointError(f"{path}: particle ids are not a permutation of 0..{n - 1}")
     state = {k: data[k] for k in ARRAYS}
+    state.update(flows)
     state.update(frame=int(data["frame"]), time=float(data["time"]), tick=int(data["tick"]),
                  neighbour_capacity=int(data.get("neighbour_capacity", 0)),
                  substep_floor=int(data.get("substep_floor", 0)),

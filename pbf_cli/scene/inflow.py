@@ -51,6 +51,10 @@ class Emitter:
         """[m/s] at time t: 0 outside start..stop, else the speed schedule."""
         if t < self.start or (self.stop is not None and t >= self.stop):
             return 0.0
+        return self.schedule(t)
+
+    def schedule(self, t: float) -> float:
+        """The speed keyframes at t [m/s], start and stop aside."""
         a, b, f = keyframe_segment(self.speed, False, t)
         return a + (b - a) * f
 

@@ -3,8 +3,9 @@ particle budget, and the books (initial + emitted - removed = present, and the e
 came in and went out, for the guard).
 
 An emitter is a piston on its surface (solver/boundary.py): it runs ahead of the surface at
-the scheduled speed, and each time it has moved one spacing on, a new layer of the emitter's
-lattice (geometry/emitters.py) enters at the surface with the emitter's velocity; so the fluid
+the scheduled speed, and each time it has moved one spacing on, it steps back and a new layer
+of the emitter's lattice (geometry/emitters.py) enters behind it, half a spacing ahead of the
+surface (where a wall's first lattice layer sits), with the emitter's velocity; so the fluid
 arrives at rest density and the inflow is rho0 * speed * area, whatever the pressure ahead of
 it. Ids: the initial fluid has 0..n-1, each emitted particle the next id, in emitter order and
 then layer order, so they are the same on every run. All of it is in the snapshot, so an error-
@@ -19,7 +20,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SceneError
-from ..geometry.emitters import footprint, layer_offsets, planned_count, surface_axes
+from ..geometry.emitters import (
+    emitted_distance,
+    footprint,
+    layer_offsets,
+    planned_count,
+    surface_axes,
+)
 from ..scene.schema import Scene
 from ..solver.model import resolve_cfl
 from .guard import MAX_CFL
@@ -69,7 +76,8 @@ def plan_flow(scene: Scene, initial: int, spacing: float) -> FlowPlan:
         contact = 0.5 * d
         for t_key, centre in ((f"{key}.{e.kind}.centre", e.centre),) + tuple(
                 (f"{key}.keyframes[{j}]", c) for j, (_, c) in enumerate(e.keyframes)):
-            pts = np.asarray(centre) + offsets
+            # where a layer's centres enter: half a spacing ahead of the surface
+            pts = np.asarray(centre) + offsets + contact * np.asarray(e.normal)
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             for a in range(scene.dim):
                 if lo[a] < scene.domain.min[a] + contact - 1e-9 * d or \
@@ -181,8 +189,9 @@ class Flow:
         self.scene, self.plan, self.d = scene, plan, spacing
         self.gravity = np.asarray(scene.solver.gravity, dtype=np.float64)
         k = len(scene.emitters)
-        # a piston starts a full spacing on: the first layer enters at the emitter's start
-        self.books = FlowBooks(np.full(k, spacing), np.zeros(k, dtype=np.int64),
+        # the piston starts at the surface: the first layer enters once it has pushed the
+        # fluid ahead one spacing on (so a block seeded against the emitter is not overlapped)
+        self.books = FlowBooks(np.zeros(k), np.zeros(k, dtype=np.int64),
                                np.zeros(plan.outlets, dtype=np.int64), initial, initial)
 
     @property
@@ -211,20 +220,20 @@ class Flow:
             c0, c1 = np.asarray(e.centre_at(t0)), np.asarray(e.centre_at(t1))
             centres.append(c1)
             v_now = e.speed_at(t1)
-            if e.speed_at(t0) == 0.0 and v_now == 0.0 and not (t0 < e.start <= t1):
+            if e.speed_at(t0) == 0.0 and v_now == 0.0:
                 continue
             left = None if e.count is None else e.count - int(b.emitted[k])
             if left is not None and left <= 0:
                 continue
-            b.pistons[k] += 0.5 * (e.speed_at(t0) + v_now) * dt
+            b.pistons[k] += emitted_distance(e, t0, t1)  # exact for the linear schedule
             layers = int(math.floor(b.pistons[k] / self.d + 1e-9))
             if layers == 0 or b.full:
                 b.pistons[k] = min(b.pistons[k], self.d) if b.full else b.pistons[k]
                 continue
             b.pistons[k] -= layers * self.d
             velocity = v_now * p.normal + (c1 - c0) / dt
-            for j in range(layers):  # oldest first: the one a substep further on
-                s = b.pistons[k] + (layers - 1 - j) * self.d
+            for j in range(layers):  # oldest first: the one further on
+                s = b.pistons[k] + (layers - 1 - j + 0.5) * self.d
                 pts = c1 + p.offsets + s * p.normal
                 if left is not None:
                     pts = pts[: max(left, 0)]
@@ -240,9 +249,7 @@ class Flow:
             self._send(solver, [np.asarray(e.centre_at(t)) for e in self.scene.emitters])
 
     def _send(self, solver, centres) -> None:
-        # a piston a full spacing on (before an emitter's first layer) stands at the surface
-        p = self.books.pistons
-        solver.boundary.set_nozzles(np.array(centres), np.where(p >= self.d, p - self.d, p))
+        solver.boundary.set_nozzles(np.array(centres), self.books.pistons)
 
     def _room(self, solver, k: int, name: str) -> bool:
         if solver.live_count + k <= solver.n:

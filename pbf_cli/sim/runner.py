@@ -251,7 +251,7 @@ class Simulation:
             begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
             self._move_walls(t0 + elapsed, t0 + begun)
             if self.flow is not None:
-                self.flow.before_substep(self.solver, t0 + begun, t0 + elapsed)
+                self._emit(t0 + begun, t0 + elapsed)
             done = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations,
                                     s.max_peak_error)
             if self.flow is not None:
@@ -268,6 +268,14 @@ class Simulation:
             error = float(self.solver.compression_sum[None]) * 1e-9 / self.solver.live_n
         return FrameStep(taken, total / taken, error, met, cfl, dt, missed=missed,
                          local_passes=local / taken)
+
+    def _emit(self, t0: float, t1: float) -> None:
+        from .flow import BudgetReached
+
+        try:
+            self.flow.before_substep(self.solver, t0, t1)
+        except BudgetReached as e:
+            raise SimulationError(f"frame {self.frame + 1}: {e}") from None
 
     def _missed_target(self, step: FrameStep) -> str:
         s = self.scene.solver
@@ -403,6 +411,9 @@ class Simulation:
             stats["particles"] = int(len(state["positions"]))
             stats["emitted"] = self.flow.emitted - int(before.emitted.sum())
             stats["removed"] = self.flow.removed - int(before.removed.sum())
+            news = self.flow.books.warnings[len(before.warnings):] if step is not None else []
+            if news:
+                stats["warning"] = "; ".join(news)
         stats["mode"] = "error_target" if s.error_target else "fixed"
         stats["guard"] = self.bounds.as_dict() if self.bounds is not None else None
         return stats

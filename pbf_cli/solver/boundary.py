@@ -285,15 +285,15 @@ class Boundary:
     @ti.func
     def ahead_of_nozzle(self, e: ti.template(), x):
         """An emitter's surface is a piston: a particle over its footprint that is less than
-        the piston's offset P ahead of it (and at most `depth` behind it) is moved out to P
-        along the normal. Fluid cannot flow back into the nozzle, and the newest layer moves
+        half a spacing ahead of the piston (at P ahead of the surface), and at most `depth`
+        behind the surface, is moved out to there along the normal. Fluid cannot flow back into the nozzle, and the newest layer moves
         at least at the emitter's speed, so an emitter under water pushes the fluid above it
         (the inflow is the schedule's, whatever the pressure)."""
         kind, normal, axes, half, depth = ti.static(self.nozzles[e])
         n = ti.Vector(normal)
         r = x - self.nozzle_centre[e]
         s = r.dot(n)
-        piston = self.nozzle_piston[e]
+        piston = self.nozzle_piston[e] + self.contact  # centres stay half a spacing off it
         over = s < piston and s > -depth
         if ti.static(kind == "disk"):
             lateral = r - s * n

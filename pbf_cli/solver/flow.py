@@ -48,6 +48,7 @@ class FlowPhases:
         self.count[None] = count
         self.live_count = count  # the host's copy: every change goes through here
         self.outlets = tuple((o.kind, o.a, o.b) for o in outlets)
+        self.n_sinks = len(self.outlets)
         self.open_faces = tuple(open_faces)  # (axis, side)
         self.n_outlets = len(self.outlets) + len(self.open_faces)
         if self.n_outlets:
@@ -95,7 +96,7 @@ class FlowPhases:
     def outlet_of(self, x):
         """1 + the first outlet x is in (sinks, then open faces), else 0."""
         hit = 0
-        for k in ti.static(range(len(self.outlets))):
+        for k in ti.static(range(self.n_sinks)):
             kind, a, b = ti.static(self.outlets[k])
             inside = True
             if ti.static(kind == "box"):
@@ -110,7 +111,7 @@ class FlowPhases:
             axis, side = ti.static(self.open_faces[f])
             beyond = x[axis] > hi[axis] if ti.static(side > 0) else x[axis] < lo[axis]
             if hit == 0 and beyond:
-                hit = len(self.outlets) + f + 1
+                hit = self.n_sinks + f + 1
         return hit
 
     @ti.kernel
