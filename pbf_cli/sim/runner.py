@@ -163,6 +163,9 @@ class Simulation:
         self._move_walls(0.0)
         if scene.obstacles:
             self.solver.project_state()
+        if self.flow is not None:  # fluid seeded in a sink or beyond an open face is not there
+            self.solver.remove_outflow()
+            self.flow.books.initial = self.solver.live_count
         self.start_energy = self.energy(self.state())  # world coordinates, as every frame
         self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()

@@ -284,11 +284,12 @@ class Boundary:
     # ------------------------------------------------------------------ emitters
     @ti.func
     def ahead_of_nozzle(self, e: ti.template(), x):
-        """An emitter's surface is a piston: a particle over its footprint that is less than
-        half a spacing ahead of the piston (at P ahead of the surface), and at most `depth`
-        behind the surface, is moved out to there along the normal. Fluid cannot flow back into the nozzle, and the newest layer moves
-        at least at the emitter's speed, so an emitter under water pushes the fluid above it
-        (the inflow is the schedule's, whatever the pressure)."""
+        """An emitter's surface is a piston: a particle over its footprint, between `depth`
+        behind the surface and half a spacing ahead of the piston (at P ahead of the
+        surface), is moved out to there along the normal. Fluid cannot flow back into the
+        nozzle, and the newest layer moves on at least at the emitter's speed, so an emitter
+        under water pushes the fluid ahead of it (the inflow is the schedule's, whatever the
+        pressure)."""
         kind, normal, axes, half, depth = ti.static(self.nozzles[e])
         n = ti.Vector(normal)
         r = x - self.nozzle_centre[e]
