@@ -16,7 +16,8 @@ from pbf_cli.scene.parse import load_scene
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d", "obstacle_3d", "fill_3d",
-         "dam_break_obstacle_3d", "paddle_3d"]
+         "dam_break_obstacle_3d", "paddle_3d", "paddle_2d", "pour_2d", "pour_3d", "channel_2d",
+         "channel_3d"]
 
 
 def test_the_bundled_scenes_are_there():
@@ -40,6 +41,11 @@ EXPECTED = {  # name: (dimension, particles)
     "fill_3d": (3, None),
     "dam_break_obstacle_3d": (3, 9750),
     "paddle_3d": (3, 6072),
+    "paddle_2d": (2, 2000),
+    "pour_2d": (2, 0),  # emitters only
+    "pour_3d": (3, 0),
+    "channel_2d": (2, 1888),
+    "channel_3d": (3, 3516),
 }
 
 
@@ -112,11 +118,13 @@ def test_bundled_scene_runs_two_frames(tmp_path, name):
     lo, hi = np.array(sc.domain.min), np.array(sc.domain.max)
     for entry in manifest["frames"]:
         assert math.isfinite(entry["mean_density_ratio"])
-        assert 0.5 < entry["mean_density_ratio"] < 1.1
+        if not sc.emitters:  # a first layer or two in the air is under-dense
+            assert 0.5 < entry["mean_density_ratio"] < 1.1
         assert entry["max_density_ratio"] < 1.3
     frame = read_ply(out / "frame_0002.ply")
     pos = np.column_stack([frame["x"], frame["y"], frame["z"]])[:, :sc.dim]
-    assert len(pos) == manifest["particles"]
+    assert len(pos) == (manifest["frames"][-1]["particles"] if sc.has_flow
+                        else manifest["particles"])
     assert np.isfinite(pos).all() and (pos >= lo - 1e-6).all() and (pos <= hi + 1e-6).all()
     for o, solid in zip(sc.obstacles, obstacle_solids(sc)):  # nobody inside an obstacle
         r, shift = o.pose(manifest["frames"][-1]["time"])  # where it is then: R x0 + T

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from pbf_cli.io.ply import read_ply
+from pbf_cli.sim.flow import LAYER_PITCH
 
 from batch_helpers import assert_refused, killed_and_resumed_run_matches, pbf
 
@@ -68,7 +69,8 @@ def jet(tmp_path_factory):
 
 def test_mass_flow_is_rest_density_times_speed_times_area(jet):
     """Particles counted in the frames, each of rest volume d^2 (the lattice it enters on):
-    the flow over a second against rho0 * speed * length (the 2D area), within 2 %."""
+    the flow over a second against rho0 * speed * length (the 2D area), within 2 % (it is
+    1 / LAYER_PITCH of it, 0.5 % under, by design)."""
     out, manifest = jet
     d, rho0 = 0.02, 1000.0
     counts = {e["frame"]: len(_frame(out, e["frame"])["x"]) for e in manifest["frames"]}
@@ -88,8 +90,9 @@ def test_an_emitted_jet_keeps_its_lattice_at_rest_density_for_a_while(jet):
     assert np.all(np.abs(f["vx"] - 1.0) < 0.01) and np.all(np.abs(f["vy"]) < 0.01)
     centre = (np.abs(f["y"] - 0.4) < 0.005) & (f["x"] > f["x"].min() + 0.05) & \
         (f["x"] < f["x"].max() - 0.05)  # the middle line, away from the ends: a full kernel
-    assert centre.sum() > 10 and np.all(np.abs(f["density"][centre] - 1000.0) < 1.0)
-    assert f["density"].max() < 1000.0 * 1.001
+    # layers enter LAYER_PITCH spacings apart: that much under rest density along the jet
+    assert centre.sum() > 10 and np.all(np.abs(f["density"][centre] - 1000.0 / LAYER_PITCH) < 1.0)
+    assert f["density"].max() < 1000.0
     assert max(e["max_compression"] for e in manifest["frames"]) < 0.012  # the peak bound
 
 
@@ -175,7 +178,7 @@ def test_an_emitter_under_water_lifts_the_pool(tmp_path):
                            fluid="[[fluid.block]]\nmin = [0.0, 0.0]\nmax = [0.4, 0.1]"), out)
     frames = manifest["frames"]
     n0 = frames[0]["particles"]
-    layers = math.floor(0.3 * 0.5 / 0.02 + 1e-9)  # 0.5 s at 0.3 m/s, a layer per spacing
+    layers = math.floor(0.3 * 0.5 / (0.02 * LAYER_PITCH) + 1e-9)  # 0.5 s at 0.3 m/s
     assert frames[-1]["particles"] - n0 == 5 * layers
     # the pool's compression stays the error target's (0.1 % mean; the peak bound is the
     # last iteration's, a frame's own measure after it may be a little above)
@@ -197,7 +200,7 @@ def test_a_speed_schedule_that_stops_and_wakes_up_again(tmp_path):
     from pbf_cli.scene.parse import load_scene
 
     e = load_scene(tmp_path / "scene.toml").emitters[0]
-    assert manifest["flow"]["emitted"] == planned_count(e, 0.02, 18 / 30)
+    assert manifest["flow"]["emitted"] == planned_count(e, 0.02, 18 / 30, LAYER_PITCH)
 
 
 def test_a_moving_emitter_lays_its_fluid_where_it_is(tmp_path):

@@ -8,11 +8,11 @@
   configs/fill_3d.toml;
 - paddle_wheel.ply: four blades in a cross about the z axis (0.1625 m from the axis to a tip, a
   blade 0.025 m thick and 0.3 m wide in z), the turning obstacle of configs/paddle_3d.toml;
-- glass.ply: a tumbler (outer radius 0.08 m, height 0.16 m, walls and bottom 0.02 m thick,
+- glass.ply: a tumbler (outer radius 0.1 m, height 0.16 m, walls and bottom 0.02 m thick,
   standing on y = 0 about the y axis), and spout.ply: a tap's spout (a tube of bore radius
   0.03 m, walls 0.015 m, 0.1 m long, its mouth at y = 0), the obstacles of
   configs/pour_3d.toml;
-- cylinder.ply: a vertical post (radius 0.05 m, 0.3 m tall, its base at y = 0), the obstacle
+- cylinder.ply: a vertical post (radius 0.05 m, 0.28 m tall, its base at y = 0), the obstacle
   of configs/channel_3d.toml.
 
 `make_meshes.py glass.ply spout.ply` writes only those (others' bytes stay as committed).
@@ -70,7 +70,7 @@ def _about_y(profile, sections: int = 48) -> trimesh.Trimesh:
     return mesh
 
 
-def glass(radius: float = 0.08, height: float = 0.16, wall: float = 0.02) -> trimesh.Trimesh:
+def glass(radius: float = 0.1, height: float = 0.16, wall: float = 0.02) -> trimesh.Trimesh:
     return _about_y([(0.0, 0.0), (radius, 0.0), (radius, height), (radius - wall, height),
                      (radius - wall, wall), (0.0, wall)])
 
@@ -80,7 +80,7 @@ def spout(bore: float = 0.03, wall: float = 0.015, length: float = 0.1) -> trime
     return _about_y([(r_in, 0.0), (r_out, 0.0), (r_out, length), (r_in, length), (r_in, 0.0)])
 
 
-def cylinder(radius: float = 0.05, height: float = 0.3) -> trimesh.Trimesh:
+def cylinder(radius: float = 0.05, height: float = 0.28) -> trimesh.Trimesh:
     return _about_y([(0.0, 0.0), (radius, 0.0), (radius, height), (0.0, height)])
 
 

@@ -78,13 +78,13 @@ def emitted_distance(emitter, t0: float, t1: float) -> float:
     return total
 
 
-def planned_count(emitter, spacing: float, duration: float) -> int:
+def planned_count(emitter, spacing: float, duration: float, pitch: float = 1.0) -> int:
     """The most particles the emitter can put in over [0, duration]: a layer each time the
-    fluid has moved one spacing on, capped by its `count`."""
+    fluid has moved `pitch` spacings on, capped by its `count`."""
     per_layer = len(layer_offsets(emitter, spacing))
     distance = emitted_distance(emitter, 0.0, duration)
     if emitter.start > duration or distance <= 0.0:
         return 0
-    layers = int(math.floor(distance / spacing + 1e-9))
+    layers = int(math.floor(distance / (pitch * spacing) + 1e-9))
     total = layers * per_layer
     return min(total, emitter.count) if emitter.count is not None else total

@@ -32,6 +32,12 @@ from ..solver.model import resolve_cfl
 from .guard import MAX_CFL
 
 NOZZLE_DEPTH = 2.0  # spacings behind an emitter's surface that its piston reaches
+# Layers enter this many spacings apart along the normal. At exactly one spacing a jet sits on
+# the edge of the unilateral density constraint (C = 0 on the lattice): rounding woke it near
+# the nozzle and each layer passed more to the next (a 2D jet fanned out at 0.2-0.5 m/s
+# sideways within 1 s; docs/decisions.md, "Emitters"). 0.5 % keeps it asleep; the mass flow is
+# that much under rho0 * speed * area (measured, README).
+LAYER_PITCH = 1.005
 
 
 class BudgetReached(RuntimeError):
@@ -99,7 +105,7 @@ def plan_flow(scene: Scene, initial: int, spacing: float) -> FlowPlan:
                              f"{s.substeps} fixed substeps (the guard stops past {MAX_CFL:g}); "
                              f"raise solver.substeps or lower the speed")
         plans.append(EmitterPlan(e.name, offsets, np.asarray(e.normal, dtype=np.float64),
-                                 planned_count(e, d, duration)))
+                                 planned_count(e, d, duration, LAYER_PITCH)))
     outlets = len(scene.sinks) + len(scene.domain.open)
     needed = initial + sum(p.planned for p in plans)
     f = scene.fluid
@@ -226,14 +232,15 @@ class Flow:
             if left is not None and left <= 0:
                 continue
             b.pistons[k] += emitted_distance(e, t0, t1)  # exact for the linear schedule
-            layers = int(math.floor(b.pistons[k] / self.d + 1e-9))
+            pitch = LAYER_PITCH * self.d
+            layers = int(math.floor(b.pistons[k] / pitch + 1e-9))
             if layers == 0 or b.full:
-                b.pistons[k] = min(b.pistons[k], self.d) if b.full else b.pistons[k]
+                b.pistons[k] = min(b.pistons[k], pitch) if b.full else b.pistons[k]
                 continue
-            b.pistons[k] -= layers * self.d
+            b.pistons[k] -= layers * pitch
             velocity = v_now * p.normal + (c1 - c0) / dt
             for j in range(layers):  # oldest first: the one further on
-                s = b.pistons[k] + (layers - 1 - j + 0.5) * self.d
+                s = b.pistons[k] + (layers - 1 - j) * pitch + 0.5 * self.d
                 pts = c1 + p.offsets + s * p.normal
                 if left is not None:
                     pts = pts[: max(left, 0)]
