@@ -255,15 +255,22 @@ def test_the_budget_changes_no_byte_of_the_frames(jet, tmp_path):
             (out / f"frame_{k:04d}.ply").read_bytes()
 
 
-def test_flow_frames_identical_across_threads_and_kill_resume(tmp_path):
-    """Mid-emission and mid-removal: one thread, and two threads killed (SIGKILL) after frame 5
-    and resumed from a checkpoint (which holds the pistons and the books), the same bytes."""
+def test_flow_frames_identical_across_threads_kill_resume_and_chunks(tmp_path):
+    """Mid-emission and mid-removal: one thread, two threads killed (SIGKILL) after frame 5
+    and resumed from a checkpoint (which holds the pistons and the books), and two farm
+    chunks: the same bytes and the same books."""
     scene = _scene(tmp_path, frames=14, width=0.6, open='open = ["x+"]',
                    fluid="[[fluid.block]]\nmin = [0.1, 0.0]\nmax = [0.6, 0.06]",
                    extra="[output]\ncheckpoint_every = 2")
     a = killed_and_resumed_run_matches(scene, tmp_path, 15)
     flow = json.loads((a / "manifest.json").read_text())["flow"]
     assert flow["emitted"] > 0 and flow["removed"] > 0
+    c = tmp_path / "chunks"  # as a farm runs it: two chunks, each with --resume
+    for chunk in ("0:6", "7:14"):
+        assert pbf("run", scene, "--out", c, "--frames", chunk, "--resume", "-q").exit_code == 0
+    result = pbf("verify", c, "--against", a)
+    assert result.exit_code == 0 and "all 15 frames identical" in result.stdout, result.stdout
+    assert json.loads((c / "manifest.json").read_text())["flow"] == flow
 
 
 # --------------------------------------------------------------------------- bad input

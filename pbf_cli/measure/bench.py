@@ -52,7 +52,8 @@ def headline_scene(path: str | Path, **overrides):
     from ..scene.parse import load_scene
 
     scene = load_scene(path)
-    default = scene.solver.as_error_target(scene.dim, bool(scene.obstacles))
+    # (a changing count runs without the coarse grid, as obstacles do)
+    default = scene.solver.as_error_target(scene.dim, bool(scene.obstacles) or scene.has_flow)
     return replace(scene, solver=replace(default, guard=False, substeps=4, **overrides))
 
 

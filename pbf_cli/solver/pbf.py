@@ -135,11 +135,13 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop, FlowPhases):
                                  nozzles=[z.as_static() for z in nozzles])
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
-        if terms.coarse_correction and coarse_fits(n, extent, model.h):
+        # not with a changing count: its lists are built for a fixed one (docs/decisions.md)
+        if terms.coarse_correction and not self.dynamic and coarse_fits(n, extent, model.h):
             self.coarse = CoarseCorrection(dim, n, model.h, model.spacing, domain_min, extent,
                                            self.boundary)
         # the same rule that resolves solver.cfl = "auto" (model.py)
-        self.two_level = second_level_runs(terms.coarse_correction, n, extent, model.h)
+        self.two_level = self.coarse is not None and second_level_runs(
+            terms.coarse_correction, n, extent, model.h)
         if self.two_level:
             self.marks = ti.field(ti.i32, n)  # a particle's ring around the peak (0: none)
             self.moving = ti.field(ti.i32, n)  # the particles a local pass moves, any order
