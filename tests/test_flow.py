@@ -124,6 +124,7 @@ def channel(tmp_path_factory):
     scene = _scene(tmp, "channel.toml", frames=30, open='open = ["x+"]', centre="[0.0, 0.05]",
                    fluid="[[fluid.block]]\nmin = [0.04, 0.0]\nmax = [1.0, 0.1]",
                    extra='[[sink]]\nname = "drain"\nbox = { min = [0.7, 0.0], max = [0.76, 0.03] }\n'
+                         '[[sink]]\nname = "hole"\ncircle = { centre = [0.9, 0.0], radius = 0.03 }\n'
                          '[[obstacle]]\nname = "post"\ncircle = { centre = [0.4, 0.05], '
                          'radius = 0.04 }')
     return scene, tmp / "out", _run(scene, tmp / "out")
@@ -152,6 +153,7 @@ def test_the_books_close_every_frame_and_ids_are_stable(channel):
     assert flow["emitted"] == emitted > 0 and flow["removed"] == removed > 0
     assert flow["present"] == initial + emitted - removed
     assert flow["removed_by"]["drain"] > 0 and flow["removed_by"]["open x+"] > 0
+    assert flow["removed_by"]["hole"] > 0
     assert sum(flow["removed_by"].values()) == removed
 
 
@@ -165,6 +167,7 @@ def test_no_particle_inside_the_post_the_drain_or_behind_the_nozzle(channel):
         if e["frame"] > 0:  # the seeded lattice wedged between post and floor moves out
             assert r.min() >= 0.04 + 0.5 * 0.02 - 5e-4, e["frame"]  # contact kept
         assert not np.any((x > 0.7) & (x < 0.76) & (y < 0.03))
+        assert np.hypot(x - 0.9, y).min() > 0.03
         assert x.min() >= 0.01 - 1e-6 and x.max() <= 1.0  # beyond x+ is removed
 
 
@@ -186,6 +189,22 @@ def test_an_emitter_under_water_lifts_the_pool(tmp_path):
     assert max(e["max_compression"] for e in frames) < 0.02
     top = np.sort(_frame(out, 15)["y"])[-20:].mean()
     assert top > np.sort(_frame(out, 0)["y"])[-20:].mean() + 0.5 * 5 * layers * 0.02 ** 2 / 0.4
+
+
+def test_nothing_flows_back_into_a_nozzle_in_the_middle_of_a_pool(tmp_path):
+    """A free-standing nozzle under water, facing +x: from the first frame on no particle is
+    over its footprint within the two spacings behind its surface (the fluid seeded there is
+    put ahead of it), and the pool ahead is pushed on."""
+    out = tmp_path / "out"
+    manifest = _run(_scene(tmp_path, frames=8, width=0.6, centre="[0.3, 0.1]",
+                           emitter="speed = 0.5",
+                           fluid="[[fluid.block]]\nmin = [0.0, 0.0]\nmax = [0.6, 0.2]"), out)
+    for e in manifest["frames"]:
+        f = _frame(out, e["frame"])
+        s, lateral = f["x"] - 0.3, f["y"] - 0.1
+        behind = (s > -0.04) & (s < 0.01 - 1e-4) & (np.abs(lateral) <= 0.05)
+        assert not behind.any(), (e["frame"], f["x"][behind][:5], f["y"][behind][:5])
+    assert manifest["flow"]["emitted"] > 0
 
 
 def test_a_speed_schedule_that_stops_and_wakes_up_again(tmp_path):

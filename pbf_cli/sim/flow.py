@@ -136,6 +136,29 @@ def nozzles(scene: Scene, spacing: float):
     return out
 
 
+def outside_nozzles(scene: Scene, spacing: float, positions: np.ndarray) -> np.ndarray:
+    """Which seeded positions lie outside every emitter's nozzle and its half-spacing contact
+    band (the block over its footprint from NOZZLE_DEPTH spacings behind the surface to the
+    piston, at the surface at the start): a lattice point in there would be pushed onto its
+    neighbours."""
+    keep = np.ones(len(positions), dtype=bool)
+    c = 0.5 * spacing
+    for e in scene.emitters:
+        n = np.asarray(e.normal, dtype=np.float64)
+        r = positions - np.asarray(e.centre, dtype=np.float64)
+        s = r @ n
+        inside = (s > -NOZZLE_DEPTH * spacing - c) & (s < c)
+        half = footprint(e, spacing)
+        if e.kind == "disk":
+            lateral = r - s[:, None] * n[None, :]
+            inside &= (lateral * lateral).sum(axis=1) < (half[0] + c) ** 2
+        else:
+            for axis, h in zip(surface_axes(e.normal), half):
+                inside &= np.abs(r @ axis) < h + c
+        keep &= ~inside
+    return keep
+
+
 def outlets(scene: Scene):
     from ..solver.flow import Outlet
 

@@ -122,6 +122,11 @@ class Simulation:
         self.scene = scene = dataclasses.replace(scene, solver=dataclasses.replace(s, cfl=cfl))
         s = scene.solver
         positions, velocities = seed_positions(scene, self.layout)
+        if scene.emitters:  # an emitter's nozzle is solid: nothing is seeded in it
+            from .flow import outside_nozzles
+
+            keep = outside_nozzles(scene, self.layout.spacing, positions)
+            positions, velocities = positions[keep], velocities[keep]
         self.n = len(positions)
         # The solver works in coordinates local to the domain (float32 far from the origin would
         # lose its corrections); frames and checks see world coordinates.

@@ -284,26 +284,41 @@ class Boundary:
     # ------------------------------------------------------------------ emitters
     @ti.func
     def ahead_of_nozzle(self, e: ti.template(), x):
-        """An emitter's surface is a piston: a particle over its footprint, between `depth`
-        behind the surface and half a spacing ahead of the piston (at P ahead of the
-        surface), is moved out to there along the normal. Fluid cannot flow back into the
-        nozzle, and the newest layer moves on at least at the emitter's speed, so an emitter
-        under water pushes the fluid ahead of it (the inflow is the schedule's, whatever the
-        pressure)."""
+        """An emitter's nozzle is a solid block over its footprint, from `depth` behind its
+        surface to a piston face P ahead of it that runs at the scheduled speed (and steps
+        back each time a layer enters). A particle closer to it than half a spacing is put
+        out through the nearest face: ahead of the piston for the fluid in front (so the
+        newest layer moves on at least at the emitter's speed, and an emitter under water
+        pushes the fluid ahead of it: the inflow is the schedule's, whatever the pressure),
+        sideways or behind for fluid beside or behind it. Nothing flows back into it."""
         kind, normal, axes, half, depth = ti.static(self.nozzles[e])
         n = ti.Vector(normal)
         r = x - self.nozzle_centre[e]
         s = r.dot(n)
-        piston = self.nozzle_piston[e] + self.contact  # centres stay half a spacing off it
-        over = s < piston and s > -depth
+        ahead = self.nozzle_piston[e] + self.contact - s  # > 0: short of the piston face
+        behind = s + depth + self.contact  # > 0: in front of the back face
+        push = ahead * n
+        least = ahead
+        if behind < least:
+            least, push = behind, -behind * n
+        inside = ahead > 0.0 and behind > 0.0
         if ti.static(kind == "disk"):
             lateral = r - s * n
-            over = over and lateral.norm_sqr() <= half[0] * half[0]
+            rho = lateral.norm()
+            gap = half[0] + self.contact - rho
+            inside = inside and gap > 0.0
+            if gap < least:
+                least, push = gap, gap * lateral / ti.max(rho, 1e-12)
         else:
             for k in ti.static(range(len(axes))):
-                over = over and ti.abs(r.dot(ti.Vector(axes[k]))) <= half[k]
-        if over:
-            x += (piston - s) * n
+                u = ti.Vector(axes[k])
+                a = r.dot(u)
+                gap = half[k] + self.contact - ti.abs(a)
+                inside = inside and gap > 0.0
+                if gap < least:
+                    least, push = gap, gap * ti.select(a < 0.0, -1.0, 1.0) * u
+        if inside:
+            x += push
         return x
 
     # ------------------------------------------------------------------ obstacles
