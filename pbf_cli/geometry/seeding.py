@@ -52,7 +52,7 @@ def plan_layout(scene: Scene) -> Layout:
     shaped = [i for i, b in enumerate(blocks) if b.shape is not None]
     if scene.fluid.spacing is not None:
         d = scene.fluid.spacing
-        if shaped or scene.obstacles:
+        if shaped or scene.obstacles or scene.bodies:
             return _shaped_layout(scene, d)
         lattice = tuple(_cells(b.size, d) for b in blocks)
         return Layout(d, tuple(math.prod(n) for n in lattice), lattice)
@@ -120,6 +120,8 @@ def _block_points(scene: Scene, layout: Layout):
     dim, d = scene.dim, layout.spacing
     obstacles = [build_solid(o.shape, dim, scene.source, f"obstacle[{k}]")
                  for k, o in enumerate(scene.obstacles)]
+    obstacles += [build_solid(b.shape, dim, scene.source, f"body[{k}]")  # nor inside a body
+                  for k, b in enumerate(scene.bodies)]
     for i, (block, n) in enumerate(zip(scene.fluid.blocks, layout.lattice)):
         if block.shape is None:
             pts = _lattice(block.min, n, d, dim)
@@ -143,7 +145,7 @@ def seed_positions(scene: Scene, layout: Layout) -> tuple[np.ndarray, np.ndarray
     """Positions (N, dim) and initial velocities (N, dim), float64, in a fixed order."""
     dim, d = scene.dim, layout.spacing
     positions, velocities = [], []
-    shaped = scene.obstacles or any(b.shape is not None for b in scene.fluid.blocks)
+    shaped = scene.obstacles or scene.bodies or any(b.shape is not None for b in scene.fluid.blocks)
     points = ([kept for _, kept in _block_points(scene, layout)] if shaped else
               [_lattice(b.min, n, d, dim) for b, n in zip(scene.fluid.blocks, layout.lattice)])
     for block, pts, count in zip(scene.fluid.blocks, points, layout.counts):

@@ -88,6 +88,8 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
         "ids": np.ascontiguousarray(state["ids"], dtype=np.int32),
         "density_ratio": np.ascontiguousarray(state["density_ratio"], dtype=np.float32),
     }
+    if state.get("body_state") is not None:  # rigid bodies (issue 25): x, q, v, w, ... per body
+        arrays["body_state"] = np.ascontiguousarray(state["body_state"], dtype=np.float64)
     path = d / checkpoint_name(frame)
     write_atomic(path, lambda f: np.savez(f, **arrays))
     behind = [p for f, p in list_checkpoints(out) if f <= frame]
@@ -125,6 +127,8 @@ def load_checkpoint(path: Path) -> Checkpoint:
                  walls_min=tuple(float(x) for x in data["walls_min"]),
                  walls_max=tuple(float(x) for x in data["walls_max"]),
                  origin=tuple(float(x) for x in data.get("origin", np.zeros(dim))))
+    if "body_state" in data:
+        state["body_state"] = data["body_state"]
     return Checkpoint(Path(path), state["frame"], state["time"], str(data["scene_sha256"]), state)
 
 

@@ -69,7 +69,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
         raise SceneError(src, "", f"TOML syntax error: {e}") from None
     root = _Table(src, "", data)
     # A misspelt table is reported as such, not as the missing table it was meant to be.
-    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle"]
+    root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle", "body"]
     for name in data:
         if name not in root.known:
             raise root.error(name, "unknown key (check the spelling); known tables: "
@@ -96,7 +96,10 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
 
     fluid = _fluid(root, src, dim, domain)
     obstacles = parse_obstacles(root, src, dim, domain)
-    solver = _solver(root, src, dim, has_obstacles=bool(obstacles))
+    from .bodies import parse_bodies  # issue 25: rigid bodies (scene/bodies.py)
+
+    bodies = parse_bodies(root, src, dim, domain, obstacles, fluid.spacing)
+    solver = _solver(root, src, dim, has_obstacles=bool(obstacles or bodies))
     pusher = _pusher(root, dim, domain, fluid)
 
     t = root.table("output") or _Table(src, "output", {})
@@ -114,7 +117,8 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
                     surface=_surface(t, dim))
     t.done()
     root.done()
-    return Scene(info, domain, fluid, solver, pusher, output, obstacles, source=src)
+    return Scene(info, domain, fluid, solver, pusher, output, obstacles, source=src,
+                 bodies=bodies)
 
 
 def _surface(t: _Table, dim: int) -> Surface | None:

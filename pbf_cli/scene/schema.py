@@ -326,6 +326,7 @@ class Scene:
     output: Output
     obstacles: tuple[Obstacle, ...] = ()
     source: str = dataclasses.field(default="<scene>", compare=False)
+    bodies: tuple["Body", ...] = ()  # two-way coupled rigid bodies (issue 25)
 
     @property
     def dim(self) -> int:
@@ -352,6 +353,10 @@ class Scene:
                 del block["shape"]["mesh_path"]
         if not d["obstacles"]:
             del d["obstacles"]
+        if not d["bodies"]:
+            del d["bodies"]  # no body: older scenes keep their hashes
+        for b in d.get("bodies", ()):
+            del b["shape"]["mesh_path"]
         for o in d.get("obstacles", ()):
             del o["shape"]["mesh_path"]  # the mesh's SHA-256 is its identity, not where it is
             for key in ("angular_velocity", "pivot"):  # absent = not turning: same hashes
@@ -382,3 +387,20 @@ class Scene:
         return dataclasses.replace(self, scene=dataclasses.replace(self.scene, frames=frames))
 
 
+
+
+# --------------------------------------------------------------------------- rigid bodies
+@dataclass(frozen=True)
+class Body:
+    """A two-way coupled rigid body (issue 25): a shape as an obstacle's, moved by gravity, the
+    fluid's pressure and contacts with the walls; its mass from `density` or `mass`."""
+
+    name: str
+    shape: Shape
+    density: float | None = None  # [kg/m^3] (exactly one of density and mass)
+    mass: float | None = None  # [kg]
+    velocity: tuple[float, ...] = ()  # initial velocity of the centre of mass [m/s]
+    angular_velocity: tuple[float, ...] = ()  # [rad/s] 3D: [wx, wy, wz]; 2D: (rate,) about z
+    fixed_axes: tuple[str, ...] = ()  # "x", "y", "z" (translation), "rx", "ry", "rz" (turn)
+    restitution: float = 0.2  # of contacts with the walls and obstacles
+    friction: float = 0.3  # Coulomb coefficient of those contacts

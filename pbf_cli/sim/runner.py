@@ -101,7 +101,8 @@ def local_origin(scene: Scene) -> np.ndarray:
     Obstacles' distance fields are built in world coordinates: scenes with obstacles are not
     shifted (yet)."""
     lo, hi = np.asarray(scene.domain.min, float), np.asarray(scene.domain.max, float)
-    far = np.abs(np.concatenate([lo, hi])).max() > 2.0 * (hi - lo).max() and not scene.obstacles
+    far = (np.abs(np.concatenate([lo, hi])).max() > 2.0 * (hi - lo).max() and not scene.obstacles
+           and not scene.bodies)
     return lo if far else np.zeros_like(lo)
 
 
@@ -130,11 +131,19 @@ class Simulation:
             from ..geometry.solids import obstacle_fields
 
             obstacles = obstacle_fields(scene, self.layout.spacing, self.model.h)
+        turning = [o.turning for o in scene.obstacles]
+        self.bodies = None  # rigid bodies (issue 25): the boundary's last obstacles, turning
+        if scene.bodies:
+            from .bodies import RigidBodies
+
+            self.bodies = RigidBodies(scene, self.layout.spacing, self.model.h, obstacles)
+            obstacles = list(obstacles) + self.bodies.fields
+            turning = turning + [True] * len(self.bodies)
         lo, hi = self._local(scene.domain.min), self._local(scene.domain.max)
         self.solver = PBFSolver(self.model, self.n, s.gravity, lo, hi,
                                 terms_for(scene), seed=scene.scene.seed,
                                 boundary_jitter=s.boundary_jitter, obstacles=obstacles,
-                                turning=[o.turning for o in scene.obstacles])
+                                turning=turning, bodies=len(self.bodies or ()))
         self.solver.set_state(positions - self.origin, velocities)
         self.frame_dt = 1.0 / scene.scene.fps
         self.frame = 0
@@ -145,9 +154,9 @@ class Simulation:
         self.energy = Energy(self.model.rest_volume * scene.fluid.rest_density, s.gravity,
                              scene.domain.min, scene.domain.max, self.n, self.boundary_speed)
         self._move_walls(0.0)
-        if scene.obstacles:
+        if scene.obstacles or scene.bodies:
             self.solver.project_state()
-        self.start_energy = self.energy(self.state())  # world coordinates, as every frame
+        self.start_energy = self.total_energy(self.state())  # world coordinates, as every frame
         self.solver.grid.build(self.solver.positions, self.solver.reorder_particles)
         self.solver.measure_density()
 
@@ -160,13 +169,57 @@ class Simulation:
         if p is not None:
             (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
         self.solver.set_walls(self._local(lo), self._local(hi))
-        if self.scene.obstacles:
+        if self.scene.obstacles and self.bodies is None:
             from ..geometry.solids import obstacle_poses
 
             (start, r_start), (end, r_end) = (obstacle_poses(self.scene, t if t_from is None
                                                              else t_from),
                                               obstacle_poses(self.scene, t))
             self.solver.boundary.set_obstacle_shifts(start, end, r_start, r_end)
+        elif self.bodies is not None:
+            self._move_bodies(t, t_from)
+
+    def _move_bodies(self, t: float, t_from: float | None) -> None:
+        """The obstacles' poses at t_from and t, then the bodies' at the substep's start and
+        their predicted end (sim/bodies.py; the same pose twice outside a substep)."""
+        from ..geometry.solids import obstacle_poses
+
+        dim, k = self.scene.dim, len(self.scene.obstacles)
+        poses = []
+        for when in (t if t_from is None else t_from, t):
+            shift, rot = obstacle_poses(self.scene, when)
+            if rot is None:
+                rot = np.broadcast_to(np.eye(dim), (k, dim, dim))
+            poses.append((np.asarray(shift, dtype=np.float64).reshape(k, dim),
+                          np.asarray(rot, dtype=np.float64).reshape(k, dim, dim)))
+        inside = t_from is not None
+        (s0, r0), (s1, r1) = self.bodies.poses(False), self.bodies.poses(inside)
+        self.solver.boundary.set_obstacle_shifts(
+            np.concatenate([poses[0][0], s0]), np.concatenate([poses[1][0], s1]),
+            np.concatenate([poses[0][1], r0]), np.concatenate([poses[1][1], r1]))
+
+    def _obstacle_frames(self, t: float):
+        """Each obstacle's (R, T) at t (for the bodies' contacts with it)."""
+        from ..geometry.solids import obstacle_poses
+
+        shift, rot = obstacle_poses(self.scene, t)
+        dim = self.scene.dim
+        return [(rot[k] if rot is not None else np.eye(dim), shift[k])
+                for k in range(len(self.scene.obstacles))]
+
+    def _walls_at(self, t: float):
+        lo, hi = list(self.scene.domain.min), list(self.scene.domain.max)
+        p = self.scene.pusher
+        if p is not None:
+            (hi if p.side > 0 else lo)[p.axis] = wall_position(p, t)
+        return lo, hi
+
+    def total_energy(self, state) -> float:
+        """The fluid's mechanical energy, plus the bodies' (the guard treats both alike)."""
+        e = self.energy(state)
+        if self.bodies is not None:
+            e += self.bodies.energy()
+        return e
 
     def _local(self, world) -> list[float]:
         return [float(x - o) for x, o in zip(world, self.origin)]
@@ -185,6 +238,7 @@ class Simulation:
             step = self._integrate_frame(s.substeps)
         else:
             start, floor, attempts = self.solver.snapshot(), self.substep_floor, 1
+            bodies_start = self.bodies.snapshot() if self.bodies is not None else None
             while True:
                 step = self._integrate_frame(floor)
                 if step.met and step.cfl <= s.cfl * (1 + 1e-9):
@@ -195,6 +249,8 @@ class Simulation:
                     raise AccuracyError(self._missed_target(step))
                 floor, attempts = min(2 * step.substeps, s.max_substeps), attempts + 1
                 self.solver.restore(start)
+                if self.bodies is not None:
+                    self.bodies.restore(bodies_start)
                 self._move_walls(self.frame * self.frame_dt)
             step.attempts = attempts
             raise_above = min(RAISE_ABOVE, 0.5 * s.max_iterations)
@@ -219,6 +275,8 @@ class Simulation:
         while True:
             # A moving wall or obstacle counts as fast as it can move (it meets still fluid).
             speed = max(self.solver.max_speed(), self.boundary_speed) if s.cfl is not None else 0.0
+            if self.bodies is not None and s.cfl is not None:
+                speed = max(speed, self.bodies.max_speed())
             left = self.frame_dt - elapsed
             n_left = math.ceil(left * floor / self.frame_dt - 1e-9)
             if s.cfl is not None:
@@ -227,9 +285,17 @@ class Simulation:
             n_left = max(n_left, 1)
             dt = left / n_left
             begun, elapsed = elapsed, self.frame_dt if n_left == 1 else elapsed + dt
+            if self.bodies is not None:  # where the bodies go this substep (sim/bodies.py)
+                lo_w, hi_w = self._walls_at(t0 + elapsed)
+                self.bodies.predict(dt, lo_w, hi_w, self._obstacle_frames(t0 + elapsed))
             self._move_walls(t0 + elapsed, t0 + begun)
             done = self.solver.step(dt, iterations, s.max_density_error, s.min_iterations,
                                     s.max_peak_error)
+            if self.bodies is not None:  # what the fluid did to them (solver/body_coupling.py)
+                j, l_ = self.solver.body_impulses(self.bodies.centres() - self.origin,
+                                                  self.model.rest_volume *
+                                                  self.scene.fluid.rest_density, dt)
+                self.bodies.finish(j, l_, dt)
             error = done.error
             total, taken, met = total + done.corrections, taken + 1, met and done.met
             local += done.local_passes
@@ -261,7 +327,7 @@ class Simulation:
         """Stop (AccuracyError) before a frame that leaves the stability bounds is written."""
         if self.bounds is None:
             return
-        gain = self.energy.gain(self.energy(state), self.start_energy)
+        gain = self.energy.gain(self.total_energy(state), self.start_energy)
         broken = violation(stats, gain, self.bounds)
         if broken is None:
             return
@@ -290,6 +356,8 @@ class Simulation:
                     origin=tuple(float(x) for x in self.origin),
                     walls_min=tuple(float(x) for x in self.solver.box_lo.to_numpy() + self.origin),
                     walls_max=tuple(float(x) for x in self.solver.box_hi.to_numpy() + self.origin))
+        if self.bodies is not None:
+            snap["body_state"] = self.bodies.snapshot()
         return snap
 
     def restore(self, snap: dict) -> None:
@@ -305,6 +373,10 @@ class Simulation:
         self.frame = int(snap["frame"])
         self.time = self.frame * self.frame_dt
         self.substep_floor = int(snap.get("substep_floor") or self.scene.solver.substeps)
+        if self.bodies is not None:
+            if snap.get("body_state") is None:
+                raise ValueError("the checkpoint holds no rigid-body state")
+            self.bodies.restore(snap["body_state"])
         self._move_walls(self.time)
 
     def check_state(self, state: dict[str, np.ndarray]) -> None:
@@ -356,4 +428,6 @@ class Simulation:
         stats["attempts"] = step.attempts if step else 0
         stats["mode"] = "error_target" if s.error_target else "fixed"
         stats["guard"] = self.bounds.as_dict() if self.bounds is not None else None
+        if self.bodies is not None:
+            stats["bodies"] = self.bodies.frame_record()
         return stats

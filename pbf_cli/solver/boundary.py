@@ -44,10 +44,13 @@ MARCH_STEPS = 16  # sphere-tracing steps per obstacle and move (then it stops wh
 @ti.data_oriented
 class Boundary:
     def __init__(self, model: Model, domain_min, domain_max, seed: int = 0,
-                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=(), turning=()):
+                 boundary_jitter: float = 0.0, wall_friction=None, obstacles=(), turning=(),
+                 bodies: int = 0, particles: int = 0):
         """obstacles: (origin, cell, shape, values) per obstacle, values (points, dim + 1):
         signed distance and unit outward gradient on the grid (C order); turning: per
-        obstacle, whether it turns (else it only translates); none = none turns."""
+        obstacle, whether it turns (else it only translates); none = none turns. bodies: how
+        many of the last obstacles are rigid bodies, whose pushes on the `particles` particles
+        are recorded (body_coupling.py; none = compiled out)."""
         dim = model.dim
         self.dim = dim
         self.h, self.spacing = float(model.h), float(model.spacing)
@@ -89,6 +92,11 @@ class Boundary:
             self._shifts = None
             self.set_obstacle_shifts(np.zeros((self.n_obstacles, dim)),
                                      np.zeros((self.n_obstacles, dim)))
+        self.n_bodies = int(bodies)
+        if self.n_bodies:
+            from .body_coupling import BodyCoupling
+
+            self.coupling = BodyCoupling(self, self.n_bodies, particles)
 
     def set_obstacle_shifts(self, start, end, rot_start=None, rot_end=None) -> None:
         """Translations T (from t = 0) of the obstacles at the substep's start and end, and
@@ -127,17 +135,24 @@ class Boundary:
         return density, grad
 
     @ti.func
-    def project(self, x_from, x_to, pid, tick, iteration, start: ti.template()):
+    def project(self, x_from, x_to, pid, tick, iteration, start: ti.template(),
+                weight: ti.template() = 0):
         """x_to put back at least half a spacing off every solid. x_from is where the particle
         was: at the substep's start when `start` (the obstacles were where they were then),
-        else at the current time."""
+        else at the current time. With rigid bodies and a `weight`, each body's push is added
+        (times it) to the particle's share of this pass (body_coupling.py)."""
         x = self.project_into_box(x_to, pid, tick, iteration)
         if ti.static(self.n_obstacles > 0):
             for o in ti.static(range(self.n_obstacles)):
                 if ti.static(self.turning[o]):
                     b = self.collide(o, self.into(o, x_from, start), self.into(o, x, False),
                                      pid, tick, iteration)
-                    x = self.rot[o] @ b + self.shift[o]
+                    if ti.static(self.n_bodies > 0 and weight != 0):
+                        was = x
+                        x = self.rot[o] @ b + self.shift[o]
+                        self.coupling.add(o, pid, weight * (x - was))
+                    else:
+                        x = self.rot[o] @ b + self.shift[o]
                 else:
                     was = self.shift_from[o] if ti.static(start) else self.shift[o]
                     x = self.collide(o, x_from - was, x - self.shift[o], pid, tick,

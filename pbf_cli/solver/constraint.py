@@ -160,10 +160,14 @@ class DensityConstraint:
         for i in range(self.n):
             self.deltas[i] = self.position_delta(nbrs, i)
         for i in range(self.n):
+            if ti.static(self.n_bodies > 0):  # each body's share of the move (body_coupling.py)
+                self.boundary.coupling.begin(self.ids[i], self.lambdas[i], self.predicted[i])
             x = self.boundary.project(self.predicted[i], self.predicted[i] + self.deltas[i],
-                                      self.ids[i], tick, iteration, False)
+                                      self.ids[i], tick, iteration, False, 1)
             if ti.static(self.use_chebyshev):
                 x = self.chebyshev_mix(i, x, omega, tick, iteration)
+            if ti.static(self.n_bodies > 0):
+                self.boundary.coupling.commit(self.ids[i])
             self.predicted[i] = x
 
     @ti.kernel
@@ -178,7 +182,9 @@ class DensityConstraint:
         boundary; part of the Delta p pass's last loop (a launch of its own cost 0.7 ms)."""
         now, before = self.iterate_now[i], self.iterate_before[i]
         x = omega * (jacobi - before) + before
-        x = self.boundary.project(now, x, self.ids[i], tick, iteration, False)
+        if ti.static(self.n_bodies > 0):
+            self.boundary.coupling.mix(self.ids[i], omega)
+        x = self.boundary.project(now, x, self.ids[i], tick, iteration, False, 1)
         self.iterate_before[i] = now
         self.iterate_now[i] = x
         return x

@@ -62,7 +62,8 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
     out. Parameters are the Model (model.py) and Terms; nothing here is global."""
 
     def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
-                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=(), turning=()):
+                 seed: int = 0, boundary_jitter: float = 0.0, obstacles=(), turning=(),
+                 bodies: int = 0):
         dim = model.dim
         self.model, self.dim, self.n, self.terms = model, dim, n, terms
         self.h, self.spacing = float(model.h), float(model.spacing)
@@ -120,7 +121,9 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
                                   capacity=neighbour_capacity(model.rest_neighbours))
         self.boundary = Boundary(model, domain_min, domain_max, seed=seed,
                                  boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
-                                 obstacles=obstacles, turning=turning)
+                                 obstacles=obstacles, turning=turning, bodies=bodies,
+                                 particles=n)
+        self.n_bodies = int(bodies)  # the last `bodies` obstacles are rigid bodies (issue 25)
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
         if terms.coarse_correction and coarse_fits(n, extent, model.h):
@@ -184,6 +187,8 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
         the projection iterates until the mean compression is at most `max_error` (and no
         particle past `max_peak`), within `min_iterations`..`iterations` (projection.py)."""
         self.projection.note_committed_state()  # the coarse correction reads it (when on)
+        if self.n_bodies:
+            self.boundary.coupling.clear()  # what the fluid does to each body this substep
         self.predict_positions(dt, self.tick)  # 1-4: v += dt g, x* = x + dt v, the boundary
         self.grid.build(self.predicted, self.reorder_particles)  # 5-7: neighbours (cell order)
         done = self.projection.project(iterations, max_error, min_iterations, max_peak)  # 8-19
@@ -192,6 +197,12 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
         self.commit_positions()  # 23: x = x*
         self.tick += 1
         return done
+
+    def body_impulses(self, centres, particle_mass: float, dt: float):
+        """(J, L): the impulse and angular impulse the fluid gave each rigid body in the last
+        substep (body_coupling.py), about `centres` (K, dim), the bodies' centres of mass."""
+        return self.boundary.coupling.impulses(self.positions, self.ids, centres,
+                                               particle_mass, dt)
 
     def apply_optional_terms(self, dt: float) -> None:
         nbrs = self.grid.neighbours
@@ -216,7 +227,13 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop):
         for i in range(self.n):
             self.velocities[i] += dt * g
             x = self.positions[i] + dt * self.velocities[i]
-            self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0, True)
+            if ti.static(self.n_bodies > 0):  # a body moving into the particle pushes it
+                self.boundary.coupling.begin_empty(self.ids[i])
+                self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i],
+                                                          tick, 0, True, 1)
+                self.boundary.coupling.commit(self.ids[i])
+            else:
+                self.predicted[i] = self.boundary.project(self.positions[i], x, self.ids[i], tick, 0, True)
 
     @ti.kernel
     def project_state(self):
