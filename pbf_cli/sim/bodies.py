@@ -11,19 +11,20 @@ the same bits on every CPU and thread count. Per substep of length dt (runner.py
    gave the body: the equal and opposite of every push the body's boundary gave the fluid,
    J = -m/dt sum_i Dx_i^body, L = -m/dt sum_i (x_i - c) x Dx_i^body.
 3. `finish(J, L, dt)`: the pose x* is kept (the fluid was projected against it) and the
-   velocities take the impulses, with the added-mass remedy:
+   velocities take the impulses (symplectic Euler, the fluid's impulse lagged by one substep in
+   the position):
 
-       (M + m_a) v' = M v* + J + m_a v~,        v~ = v + a_last dt,
-       (I + I_a) w' = I w + L - dt w x (I w) + I_a w~,
+       v' = v_c + (M g dt + J) / (M + m_a),     w' = w_c + I^-1 (L - dt w x (I w)) / (1 + k_a),
 
-   m_a = C_A rho_f V and I_a = C_A (rho_f / rho_b) I, v~ the velocity the last substep's
-   acceleration a_last predicts. J already holds the fluid's reaction to the body's
-   acceleration (its added mass); a light body answers it in one lagged step and overshoots
-   (the explicit coupling of a body lighter than its added mass diverges), so the measured
-   reaction is blended with the extrapolated motion. Where the acceleration is steady (v~ =
-   v'), this is exactly M v' = M v* + J: the remedy changes no equilibrium (Archimedes holds)
-   and only damps the substep-to-substep oscillation (Banks et al. 2017 treat the same
-   added-mass instability; this is its simplest lagged form).
+   v_c, w_c: the velocities after the contacts. m_a = max(C_A rho_f V - M, 0) and
+   k_a = max(C_A rho_f / rho_b - 1, 0): zero for a body at least as dense as C_A rho_f, so
+   a heavy or neutral body moves exactly as the measured forces say. The remedy for light
+   bodies: the impulse J holds the reaction of the fluid layer the body pushed in the substep,
+   and a body lighter than about half that layer overshoots it each substep and diverges (the
+   added-mass instability of explicit coupling, Causin et al. 2005; Banks et al. 2017); with
+   the added inertia the light body answers the net force as if it were C_A rho_f V heavy. No
+   equilibrium changes (at rest J = -M g dt, whatever m_a: Archimedes holds), only how fast a
+   light body gets there (its transients are slower than the physical ones).
 
 Contacts (a simple model): the body's support points (corners, a sphere's centre with its
 radius, a mesh's hull vertices) against each wall plane, and its surface samples against each
@@ -44,7 +45,7 @@ import numpy as np
 from ..geometry.exact import sin_cos
 from ..geometry.motion import quat_axis_angle, quat_from_euler, quat_matrix, quat_mul
 
-C_A = 1.0  # added-mass coefficient of the remedy (a body's displaced fluid mass)
+C_A = float(__import__("os").environ.get("PBF_CA", "1.0"))  # added-mass coefficient of the remedy (a body's displaced fluid mass)
 CONTACT_SWEEPS = 4
 BOUNCE_ABOVE = 2.0  # restitution only above this many |g| dt of approach speed
 
@@ -90,8 +91,9 @@ class Body:
         self.mass = body_mass(spec, props.volume)
         density = self.mass / props.volume
         self.inertia0 = tuple(tuple(x * density for x in row) for row in props.inertia)
-        self.added_mass = C_A * fluid_density * props.volume
-        self.added_ratio = C_A * fluid_density / density
+        # a light body answers the net force as if it were C_A rho_f V heavy (module docstring)
+        self.added_mass = max(C_A * fluid_density * props.volume - self.mass, 0.0)
+        self.added_ratio = max(C_A * fluid_density / density - 1.0, 0.0)
         self.centre0 = tuple(props.centre)
         dim = self.dim
         if dim == 3:
@@ -112,8 +114,6 @@ class Body:
         self.v = self._mask(tuple(spec.velocity), "xyz")
         self.w = self._mask(tuple(spec.angular_velocity), ("rx", "ry", "rz") if dim == 3
                             else ("rz",))
-        self.a_last = (0.0,) * dim  # the last substep's acceleration (the added-mass remedy)
-        self.alpha_last = (0.0,) * len(self.w)
         self.x_end, self.q_end, self.v_end, self.w_end = self.x, self.q, self.v, self.w  # predicted
 
     def _mask(self, vec, names):
@@ -316,15 +316,15 @@ class RigidBodies:
         return out
 
     def finish(self, impulse, angular, dt: float) -> None:
-        """The velocities after the fluid's impulses (the added-mass remedy); pose x*."""
+        """The velocities after the fluid's impulses, with the light body's added inertia
+        (module docstring); the pose stays x*."""
         for k, b in enumerate(self.bodies):
             j = [float(a) for a in impulse[k]]
             m, ma = b.mass, b.added_mass
-            guess = tuple(a + c * dt for a, c in zip(b.v, b.a_last))
-            v = tuple((m * vs + jj + ma * g) / (m + ma) for vs, jj, g in zip(b.v_end, j, guess))
+            # v_end = v + g dt + the contacts' change: the net force's part is damped by m_a
+            v = tuple(ve - g * dt + (m * g * dt + jj) / (m + ma)
+                      for ve, g, jj in zip(b.v_end, self.gravity, j))
             v = b._mask(v, "xyz")
-            w_guess = tuple(a + c * dt for a, c in zip(b.w, b.alpha_last))
-            k_a = b.added_ratio
             ang = [float(a) for a in angular[k]]
             if self.dim == 3:
                 iw = b.world_inertia(b.q_end)
@@ -335,11 +335,9 @@ class RigidBodies:
             else:
                 dw = (ang[0] / b.inertia0[0][0],)
                 names = ("rz",)
-            w = tuple((ws + dwi + k_a * wg) / (1.0 + k_a)
-                      for ws, dwi, wg in zip(b.w_end, dw, w_guess))
+            w = tuple(ws + (we - ws) + dwi / (1.0 + b.added_ratio)
+                      for ws, we, dwi in zip(b.w, b.w_end, dw))
             w = b._mask(w, names)
-            b.a_last = tuple((a - c) / dt for a, c in zip(v, b.v))
-            b.alpha_last = tuple((a - c) / dt for a, c in zip(w, b.w))
             b.x, b.q, b.v, b.w = b.x_end, b.q_end, v, w
 
     # ------------------------------------------------------------------ state
@@ -357,10 +355,10 @@ class RigidBodies:
         return np.array([[b.mass * a for a in b.v] for b in self.bodies])
 
     def snapshot(self) -> np.ndarray:
-        """(K, S) float64: x, q, v, w, a_last, alpha_last per body (a checkpoint's body_state)."""
+        """(K, S) float64: x, q, v, w per body (a checkpoint's body_state)."""
         rows = []
         for b in self.bodies:
-            rows.append([*b.x, *b.q, *b.v, *b.w, *b.a_last, *b.alpha_last])
+            rows.append([*b.x, *b.q, *b.v, *b.w])
         return np.array(rows, dtype=np.float64).reshape(len(self.bodies), -1)
 
     def restore(self, state) -> None:
@@ -369,10 +367,10 @@ class RigidBodies:
             row = [float(x) for x in row]
             d, nq, nw = self.dim, (4 if self.dim == 3 else 1), (3 if self.dim == 3 else 1)
             parts, at = [], 0
-            for size in (d, nq, d, nw, d, nw):
+            for size in (d, nq, d, nw):
                 parts.append(tuple(row[at:at + size]))
                 at += size
-            b.x, b.q, b.v, b.w, b.a_last, b.alpha_last = parts
+            b.x, b.q, b.v, b.w = parts
             b.x_end, b.q_end, b.v_end, b.w_end = b.x, b.q, b.v, b.w
 
     def frame_record(self) -> dict:
