@@ -225,6 +225,7 @@ class Job:
                 clear_output(out)
             remove_temporaries(out)
             obstacles = self._write_obstacles()
+            bodies = self._write_bodies()  # rigid bodies (issue 25): bodies/NAME.ply
             self.on_event({"event": "start", "first_frame": plan.first, "last_frame": plan.last,
                            "start_frame": sim.frame, "write_from": plan.write_from,
                            "particles": sim.n, "mode": sim.scene.solver.mode(),
@@ -232,6 +233,8 @@ class Job:
             manifest = self._manifest(sim, digest)
             if obstacles:
                 manifest.data["obstacles"] = obstacles
+            if bodies:
+                manifest.data["bodies"] = bodies
             with stop.critical():
                 self._write_manifest(manifest)
             exporter = PlyExporter(out, scene.dim, scene.output.attributes,
@@ -371,6 +374,14 @@ class Job:
             job["exit_code"] = 1
             job["error"] = str(error).splitlines()[0] if str(error) else type(error).__name__
         job["last_written"] = max(manifest.frame_numbers(), default=None)
+        if self.scene.bodies:  # bodies.csv from every listed frame's poses
+            from .io.bodies import write_csv
+
+            try:
+                write_csv(self.out, manifest.data["frames"])
+            except OSError:
+                if error is None:
+                    raise
         listed = set(manifest.frame_numbers())
         manifest.data["complete"] = all(f in listed for f in range(
             manifest.data["first_frame"], manifest.data["last_frame"] + 1))
@@ -389,6 +400,16 @@ class Job:
             return write_obstacles(self.out, self.scene)
         except OSError as e:
             raise WriteFailed(e.errno, f"cannot write the obstacles: {e.strerror or e}") from None
+
+    def _write_bodies(self) -> list[dict]:
+        if not self.scene.bodies:
+            return []
+        from .io.bodies import write_bodies
+
+        try:
+            return write_bodies(self.out, self.scene)
+        except OSError as e:
+            raise WriteFailed(e.errno, f"cannot write the bodies: {e.strerror or e}") from None
 
     def _write_manifest(self, manifest: Manifest) -> None:
         try:

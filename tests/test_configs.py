@@ -16,7 +16,7 @@ from pbf_cli.scene.parse import load_scene
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d", "obstacle_3d", "fill_3d",
-         "dam_break_obstacle_3d", "paddle_3d"]
+         "dam_break_obstacle_3d", "paddle_3d", "float_2d", "float_3d", "drop_3d"]
 
 
 def test_the_bundled_scenes_are_there():
@@ -40,6 +40,9 @@ EXPECTED = {  # name: (dimension, particles)
     "fill_3d": (3, None),
     "dam_break_obstacle_3d": (3, 9750),
     "paddle_3d": (3, 6072),
+    "float_2d": (2, None),
+    "float_3d": (3, None),
+    "drop_3d": (3, None),
 }
 
 

@@ -1,0 +1,236 @@
+"""Issue 25: two-way coupled rigid bodies. Archimedes measured from a run's output (the bundled
+2D floating scene), momentum exchanged both ways, identical bytes across thread counts and
+kill -9 + --resume, the output files, mass properties and the bad-input refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from batch_helpers import assert_refused, killed_and_resumed_run_matches, pbf
+from tiny_scenes import to_toml
+
+from pbf_cli.geometry.bodies import mass_properties
+from pbf_cli.geometry.solids import build_solid
+from pbf_cli.scene.parse import parse_scene
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def _frames(out: Path):
+    return json.loads((out / "manifest.json").read_text())["frames"]
+
+
+@pytest.fixture(scope="module")
+def float_2d(tmp_path_factory) -> Path:
+    """configs/float_2d.toml run whole (3 s): boxes of 500 and 700 kg/m^3 and a circle of
+    1,200 kg/m^3 released at the surface of a resting tank."""
+    out = tmp_path_factory.mktemp("float_2d") / "out"
+    result = pbf("run", CONFIGS / "float_2d.toml", "--out", out, "-q")
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_archimedes_boxes_float_at_their_density_ratio_and_the_ball_sinks(float_2d):
+    """After the motion has decayed (the last second), each box's draft (the water level beside
+    it minus its bottom) is its density ratio times its height within 5 % of the height; the
+    circle rests on the floor (on the particle layer it cannot squeeze out: within 2.5
+    spacings) without moving."""
+    frames = _frames(float_2d)
+    manifest = json.loads((float_2d / "manifest.json").read_text())
+    spacing = manifest["spacing"]
+    last = trimesh.load(float_2d / frames[-1]["file"]).vertices
+    tail = frames[-20:]
+    for name, ratio in (("light", 0.5), ("heavy", 0.7)):
+        xs = np.array([e["bodies"][name]["position"] for e in tail])
+        x, y = xs[:, 0].mean(), xs[:, 1].mean()
+        beside = (np.abs(last[:, 0] - x) > 0.15) & (np.abs(last[:, 0] - x) < 0.3)
+        level = last[beside, 1].max() + spacing / 2
+        draft = level - (y - 0.05)
+        assert abs(draft / 0.1 - ratio) < 0.05, (name, draft / 0.1)
+    ball = np.array([e["bodies"]["ball"]["position"] for e in tail])
+    vy = np.array([e["bodies"]["ball"]["velocity"][1] for e in tail])
+    assert ball[:, 1].min() - 0.05 < 2.5 * spacing, ball[:, 1]
+    assert np.abs(vy).max() < 0.02 and np.ptp(ball[:, 1]) < 0.2 * spacing
+
+
+def test_body_output_files(float_2d):
+    """bodies/NAME.ply once (body frame: centre of mass at the origin), bodies.csv one row per
+    body and frame, the manifest's pose per frame places the file."""
+    manifest = json.loads((float_2d / "manifest.json").read_text())
+    listed = {b["name"]: b for b in manifest["bodies"]}
+    assert set(listed) == {"light", "heavy", "ball"}
+    box = trimesh.load(float_2d / listed["light"]["file"]).vertices
+    assert np.allclose(box[:, :2].min(0), [-0.1, -0.05]) and np.allclose(box[:, :2].max(0),
+                                                                           [0.1, 0.05])
+    assert abs(listed["light"]["mass"] - 500 * 0.02) < 1e-9
+    rows = (float_2d / "bodies.csv").read_text().splitlines()
+    assert rows[0].startswith("frame,time,body,x,y,z,qw,qx,qy,qz")
+    assert len(rows) == 1 + 3 * len(manifest["frames"])
+    e = manifest["frames"][-1]["bodies"]["heavy"]
+    assert len(e["orientation"]) == 4 and abs(sum(q * q for q in e["orientation"]) - 1) < 1e-9
+
+
+def test_energy_of_fluid_and_bodies_never_grows(float_2d):
+    """Fluid (from the frames) plus bodies (from the manifest): the mechanical energy after the
+    release never rises above its start by more than 1 % of the bodies' drop energy."""
+    manifest = json.loads((float_2d / "manifest.json").read_text())
+    m_p = manifest["particle_mass"]
+    bodies = {b["name"]: b for b in manifest["bodies"]}
+    energies = []
+    for e in manifest["frames"][::5]:
+        v = trimesh.load(float_2d / e["file"])
+        x = np.asarray(v.vertices, dtype=np.float64)
+        vel = np.column_stack([v.metadata["_ply_raw"]["vertex"]["data"][k] for k in ("vx", "vy")])
+        fluid = 0.5 * m_p * float((vel.astype(np.float64) ** 2).sum()) + m_p * 9.81 * x[:, 1].sum()
+        body = 0.0
+        for name, b in e["bodies"].items():
+            mass, inertia = bodies[name]["mass"], bodies[name]["inertia_at_0"][0][0]
+            body += 0.5 * mass * sum(c * c for c in b["velocity"]) + 0.5 * inertia * \
+                b["angular_velocity"][2] ** 2 + mass * 9.81 * b["position"][1]
+        energies.append(fluid + body)
+    scale = sum(b["mass"] for b in bodies.values()) * 9.81 * 0.06
+    assert max(energies[1:]) - energies[0] < 0.01 * scale, np.subtract(energies, energies[0])
+
+
+ZERO_G = {
+    "scene": {"name": "momentum", "dimension": 2, "frames": 12, "fps": 60},
+    "domain": {"min": [0.0, 0.0], "max": [0.8, 0.8]},
+    "fluid": {"spacing": 0.02, "block": [{"min": [0.2, 0.2], "max": [0.6, 0.6]}]},
+    "solver": {"gravity": [0.0, 0.0]},
+    "body": [{"name": "puck", "box": {"min": [-0.05, -0.05], "max": [0.05, 0.05]},
+              "translate": [0.4, 0.4], "density": 1000.0, "velocity": [0.3, 0.0]}],
+}
+
+
+def test_momentum_of_fluid_and_body_is_conserved(tmp_path):
+    """No gravity, a blob of water away from every wall, a body inside it pushed at 0.3 m/s:
+    the total x-momentum of fluid and body stays what the push gave it (within 2 % of it) while
+    the body slows in the water."""
+    scene = tmp_path / "momentum.toml"
+    scene.write_text(to_toml(ZERO_G))
+    out = tmp_path / "out"
+    assert pbf("run", scene, "--out", out, "-q").exit_code == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    m_p, mass = manifest["particle_mass"], manifest["bodies"][0]["mass"]
+    start = mass * 0.3
+    for e in manifest["frames"]:
+        v = trimesh.load(out / e["file"]).metadata["_ply_raw"]["vertex"]["data"]
+        fluid = m_p * float(np.asarray(v["vx"], dtype=np.float64).sum())
+        body = mass * e["bodies"]["puck"]["velocity"][0]
+        assert abs(fluid + body - start) < 0.02 * start, (e["frame"], fluid, body)
+    assert manifest["frames"][-1]["bodies"]["puck"]["velocity"][0] < 0.25  # the water took some
+
+
+def test_frames_identical_across_threads_and_kill_resume(tmp_path):
+    """The floating scene, 15 frames: one thread against two threads killed mid-run (SIGKILL)
+    and resumed from a checkpoint that holds the bodies' state."""
+    d = parse_scene((CONFIGS / "float_2d.toml").read_text())
+    assert d.bodies
+    text = (CONFIGS / "float_2d.toml").read_text().replace("frames = 60", "frames = 15") \
+        + "\n[output]\ncheckpoint_every = 3\n"
+    scene = tmp_path / "float.toml"
+    scene.write_text(text)
+    a = killed_and_resumed_run_matches(scene, tmp_path, 16)
+    b = tmp_path / "b"
+    assert (a / "bodies.csv").read_bytes() == (b / "bodies.csv").read_bytes()
+
+
+# --------------------------------------------------------------------------- no Taichi
+def test_mass_properties():
+    sc = parse_scene(to_toml({**ZERO_G, "body": [
+        {"box": {"min": [0, 0], "max": [0.2, 0.1]}, "translate": [0.3, 0.3], "density": 1.0},
+        {"circle": {"centre": [0.6, 0.6], "radius": 0.05}, "density": 1.0}]}))
+    box = mass_properties(build_solid(sc.bodies[0].shape, 2, "", ""))
+    assert math.isclose(box.volume, 0.02) and np.allclose(box.centre, [0.4, 0.35])
+    assert math.isclose(box.inertia[0][0], 0.02 * (0.04 + 0.01) / 12)
+    poly = mass_properties(build_solid(parse_scene(to_toml({**ZERO_G, "body": [
+        {"polygon": [[0.3, 0.3], [0.5, 0.3], [0.5, 0.4], [0.3, 0.4]], "density": 1.0}]})
+    ).bodies[0].shape, 2, "", ""))
+    assert math.isclose(poly.volume, 0.02) and np.allclose(poly.centre, [0.4, 0.35])
+    assert math.isclose(poly.inertia[0][0], box.inertia[0][0], rel_tol=1e-9)
+    circle = mass_properties(build_solid(sc.bodies[1].shape, 2, "", ""))
+    assert math.isclose(circle.inertia[0][0], 0.5 * math.pi * 0.05 ** 4)
+
+
+def test_mesh_mass_properties_match_trimesh(tmp_path):
+    mesh = trimesh.creation.box(extents=(0.2, 0.1, 0.3))
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(0.3, (1, 2, 3)))
+    mesh.apply_translation((0.5, 0.4, 0.5))
+    mesh.export(tmp_path / "crate.ply")
+    mesh = trimesh.load(tmp_path / "crate.ply")  # float32 vertices, as the body reads them
+    tris = np.asarray(mesh.triangles)
+    solid = build_solid(parse_scene(to_toml(_tank_3d({"mesh": "crate.ply", "density": 1.0})),
+                                    str(tmp_path / "s.toml")).bodies[0].shape, 3,
+                        str(tmp_path / "s.toml"), "body[0]")
+    props = mass_properties(solid)
+    assert math.isclose(props.volume, mesh.volume, rel_tol=1e-9)
+    assert np.allclose(props.centre, mesh.center_mass, atol=1e-12)
+    assert np.allclose(props.inertia, mesh.moment_inertia, atol=1e-12)
+    assert len(tris) == 12
+
+
+def _tank_3d(body: dict) -> dict:
+    return {"scene": {"dimension": 3}, "domain": {"min": [0, 0, 0], "max": [1, 1, 1]},
+            "fluid": {"spacing": 0.05, "block": [{"min": [0, 0, 0], "max": [1, 0.3, 1]}]},
+            "obstacle": [{"name": "rock", "box": {"min": [0.1, 0.0, 0.1],
+                                                  "max": [0.3, 0.2, 0.3]}}],
+            "body": [body]}
+
+
+BOX = {"box": {"min": [-0.1, -0.1, -0.1], "max": [0.1, 0.1, 0.1]}, "translate": [0.6, 0.6, 0.6]}
+BAD = {
+    "zero density": ({**BOX, "density": 0.0}, "body[0].density", "expected"),
+    "negative mass": ({**BOX, "mass": -2.0}, "body[0].mass", "expected"),
+    "both": ({**BOX, "mass": 2.0, "density": 3.0}, "body[0].density", "not both"),
+    "nan": ({**BOX, "density": float("nan")}, "body[0].density", ""),
+    "outside": ({**BOX, "translate": [0.95, 0.6, 0.6], "density": 500.0}, "body[0].box",
+                "outside the domain"),
+    "on a wall": ({**BOX, "translate": [0.9, 0.6, 0.6], "density": 500.0}, "body[0].box",
+                  "touches the x wall"),
+    "in the obstacle": ({**BOX, "translate": [0.3, 0.25, 0.3], "density": 500.0},
+                        "body[0].box", "overlaps obstacle 'rock'"),
+    "too small": ({"sphere": {"centre": [0.6, 0.6, 0.6], "radius": 0.04}, "density": 500.0},
+                  "body[0].sphere", "the smallest is 0.1 m"),
+    "bad axis": ({**BOX, "density": 500.0, "fixed_axes": ["q"]}, "body[0].fixed_axes",
+                 "expected only"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_body_input_is_one_line_exit_2_and_writes_nothing(tmp_path, case):
+    body, key, fragment = BAD[case]
+    scene = tmp_path / "bad.toml"
+    scene.write_text(to_toml(_tank_3d(body)))
+    assert_refused(scene, key, fragment, tmp_path / "out")
+
+
+def test_overlapping_bodies_open_meshes_and_exact_counts_are_refused(tmp_path):
+    two = _tank_3d({**BOX, "density": 500.0})
+    two["body"].append({**BOX, "translate": [0.65, 0.6, 0.6], "density": 500.0})
+    scene = tmp_path / "two.toml"
+    scene.write_text(to_toml(two))
+    assert_refused(scene, "body[1].box", "overlaps body 'body0'", tmp_path / "out")
+    shell = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    shell.update_faces(np.arange(len(shell.faces)) > 0)  # one triangle missing
+    shell.apply_translation((0.6, 0.6, 0.6))
+    shell.export(tmp_path / "open.ply")
+    scene = tmp_path / "open.toml"
+    scene.write_text(to_toml(_tank_3d({"mesh": "open.ply", "density": 500.0})))
+    assert_refused(scene, "body[0].mesh", "not closed", tmp_path / "out")
+    counted = _tank_3d({**BOX, "density": 500.0})
+    counted["fluid"] = {"particles": 1000, "block": [{"min": [0, 0, 0], "max": [1, 0.3, 1]}]}
+    scene = tmp_path / "counted.toml"
+    scene.write_text(to_toml(counted))
+    assert_refused(scene, "fluid.particles", "give fluid.spacing", tmp_path / "out")
+
+
+def test_scenes_without_bodies_keep_their_identity():
+    for name in ("paper_2d", "obstacle_3d", "dam_break_3d"):
+        sc = parse_scene((CONFIGS / f"{name}.toml").read_text(), str(CONFIGS / f"{name}.toml"))
+        assert sc.bodies == () and "bodies" not in sc.to_dict()
