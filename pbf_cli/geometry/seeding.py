@@ -120,8 +120,8 @@ def _block_points(scene: Scene, layout: Layout):
     dim, d = scene.dim, layout.spacing
     obstacles = [build_solid(o.shape, dim, scene.source, f"obstacle[{k}]")
                  for k, o in enumerate(scene.obstacles)]
-    obstacles += [build_solid(b.shape, dim, scene.source, f"body[{k}]")  # nor inside a body
-                  for k, b in enumerate(scene.bodies)]
+    bodies = [build_solid(b.shape, dim, scene.source, f"body[{k}]")
+              for k, b in enumerate(scene.bodies)]
     for i, (block, n) in enumerate(zip(scene.fluid.blocks, layout.lattice)):
         if block.shape is None:
             pts = _lattice(block.min, n, d, dim)
@@ -138,6 +138,10 @@ def _block_points(scene: Scene, layout: Layout):
         for solid in obstacles:
             if len(pts):
                 keep &= ~solid.inside(pts)
+        for solid in bodies:  # nor within half a spacing of a body (issue 25): the boundary
+            if len(pts):  # keeps particles there, and projecting them out would compress
+                keep &= ~(solid.inside(pts) if solid.kind == "mesh" else
+                          solid.signed_distance(pts) < 0.5 * d * (1.0 - 1e-6))
         yield pts, pts[keep]
 
 
