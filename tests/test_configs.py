@@ -109,8 +109,8 @@ def test_bundled_scene_runs_two_frames(tmp_path, name):
     assert result.exit_code == 0, result.output
     sc = load_scene(CONFIGS / f"{name}.toml")
     names = sorted(p.name for p in out.iterdir() if p.name != "checkpoint")
-    assert names == ["frame_0000.ply", "frame_0001.ply", "frame_0002.ply", "manifest.json"] + \
-        (["obstacles"] if sc.obstacles else [])
+    assert names == sorted(["frame_0000.ply", "frame_0001.ply", "frame_0002.ply", "manifest.json"] +
+        (["obstacles"] if sc.obstacles else []) + (["bodies", "bodies.csv"] if sc.bodies else []))
     manifest = json.loads((out / "manifest.json").read_text())
     lo, hi = np.array(sc.domain.min), np.array(sc.domain.max)
     for entry in manifest["frames"]:
