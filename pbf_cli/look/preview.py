@@ -10,6 +10,7 @@ matplotlib is imported by `Previewer` only (the `plot` extra).
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,6 +135,11 @@ class Previewer:
         self.pusher_line = None
         if run.pusher() is not None:
             (self.pusher_line,) = self.ax.plot([], [], color="tab:orange", lw=2.5)
+        self.bodies = _body_files(run)  # rigid bodies (issue 25): outlines at their poses
+        self.body_patches = {}
+        for name in self.bodies:
+            (self.body_patches[name],) = self.ax.fill([], [], facecolor="0.55", alpha=0.85,
+                                                      edgecolor="0.15", lw=1.0)
         self.label = self.fig.text(x0 / w, min(y0 + ih + 6, h - 4) / h, "", va="bottom",
                                    ha="left", fontsize=10, family="monospace")
         self.lut = None
@@ -177,10 +183,46 @@ class Previewer:
         if poly is not None and self.pusher_line is not None:
             uv = poly @ self.basis[:2].T
             self.pusher_line.set_data(uv[:, 0], uv[:, 1])
+        if self.bodies:
+            poses = next((e.get("bodies", {}) for e in self.run.entries
+                          if e["frame"] == frame.index), {})
+            for name, vertices in self.bodies.items():
+                pose = poses.get(name)
+                if pose is not None:
+                    uv = _outline(vertices, pose, self.basis)
+                    self.body_patches[name].set_xy(uv)
         self.label.set_text(f"t = {frame.time:.3f} s   frame {frame.index}   "
                             f"{len(frame.positions):,} particles")
         self.canvas.draw()
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+
+
+def _body_files(run: Run) -> dict[str, np.ndarray]:
+    """Each body's vertices (body frame) from bodies/NAME.ply, by name."""
+    import trimesh
+
+    out = {}
+    for b in json.loads((Path(run.directory) / "manifest.json").read_text()).get("bodies", []):
+        path = Path(run.directory) / b["file"]
+        if path.exists():
+            out[b["name"]] = np.asarray(trimesh.load(path, process=False).vertices, float)
+    return out
+
+
+def _outline(vertices: np.ndarray, pose: dict, basis: np.ndarray) -> np.ndarray:
+    """The convex outline, in the view's plane, of a body's vertices placed at a pose."""
+    from ..geometry.motion import quat_matrix
+
+    r = np.asarray(quat_matrix(pose["orientation"]))
+    p = np.zeros(3)
+    p[:len(pose["position"])] = pose["position"]
+    uv = (vertices @ r.T + p) @ basis[:2].T
+    try:
+        from scipy.spatial import ConvexHull
+
+        return uv[ConvexHull(uv).vertices]
+    except Exception:  # noqa: BLE001 - degenerate or no scipy: the points as they are
+        return uv
 
 
 def write_png(rgb: np.ndarray, path: Path) -> None:
