@@ -45,7 +45,7 @@ import numpy as np
 from ..geometry.exact import sin_cos
 from ..geometry.motion import quat_axis_angle, quat_from_euler, quat_matrix, quat_mul
 
-C_A = float(__import__("os").environ.get("PBF_CA", "1.0"))  # added-mass coefficient of the remedy (a body's displaced fluid mass)
+C_A = 1.0  # added-mass coefficient of the remedy (a body's displaced fluid mass)
 CONTACT_SWEEPS = 4
 BOUNCE_ABOVE = 2.0  # restitution only above this many |g| dt of approach speed
 
