@@ -108,6 +108,7 @@ class Body:
                         for p in surface_samples(solid, spacing)]
         self.reach = max(math.sqrt(sum(x * x for x in p)) for p in self.support) + self.pad
         self.fixed = set(spec.fixed_axes)
+        self.round = solid.kind == "sphere"  # a sphere or circle: the fluid gives it no torque
         # state: centre, orientation (3D quaternion, 2D (angle,)), velocity, angular velocity
         self.x = self.centre0
         self.q = self.q0
@@ -326,6 +327,10 @@ class RigidBodies:
                       for ve, g, jj in zip(b.v_end, self.gravity, j))
             v = b._mask(v, "xyz")
             ang = [float(a) for a in angular[k]]
+            if b.round:
+                # a frictionless fluid pushes a sphere along its normals, all through the
+                # centre: what the distance grid's off-radial gradients give it is an artefact
+                ang = [0.0] * len(ang)
             if self.dim == 3:
                 iw = b.world_inertia(b.q_end)
                 inv = b.world_inverse_inertia(b.q_end)
