@@ -94,6 +94,12 @@ class BodyCoupling:
             self.push[b, pid] += s
             self.last[b, pid] = s
 
+    @ti.func
+    def forget(self, pid):
+        """The Chebyshev mix restarts at the particle (a local pass set x_prev = x)."""
+        for b in ti.static(range(self.nb)):
+            self.last[b, pid] = ti.Vector.zero(ti.f32, self.dim)
+
     # ------------------------------------------------------------------ per substep
     @ti.kernel
     def clear(self):

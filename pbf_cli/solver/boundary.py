@@ -144,15 +144,20 @@ class Boundary:
         x = self.project_into_box(x_to, pid, tick, iteration)
         if ti.static(self.n_obstacles > 0):
             for o in ti.static(range(self.n_obstacles)):
-                if ti.static(self.turning[o]):
+                if ti.static(self.n_bodies > 0 and o >= self.n_obstacles - self.n_bodies):
+                    # a rigid body: only its push is added, R (b - p), exactly zero where it
+                    # does not touch the particle (x = R R^T x + ... in float32 moved every
+                    # particle by ~1e-7 |x| and summed into a false torque ~ N |x|^2)
+                    p = self.into(o, x, False)
+                    b = self.collide(o, self.into(o, x_from, start), p, pid, tick, iteration)
+                    push = self.rot[o] @ (b - p)
+                    x += push
+                    if ti.static(weight != 0):
+                        self.coupling.add(o, pid, weight * push)
+                elif ti.static(self.turning[o]):
                     b = self.collide(o, self.into(o, x_from, start), self.into(o, x, False),
                                      pid, tick, iteration)
-                    if ti.static(self.n_bodies > 0 and weight != 0):
-                        was = x
-                        x = self.rot[o] @ b + self.shift[o]
-                        self.coupling.add(o, pid, weight * (x - was))
-                    else:
-                        x = self.rot[o] @ b + self.shift[o]
+                    x = self.rot[o] @ b + self.shift[o]
                 else:
                     was = self.shift_from[o] if ti.static(start) else self.shift[o]
                     x = self.collide(o, x_from - was, x - self.shift[o], pid, tick,

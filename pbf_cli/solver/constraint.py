@@ -236,8 +236,14 @@ class DensityConstraint:
             self.deltas[i] = self.position_delta(nbrs, i)
         for k in range(self.list_sizes[0]):
             i = self.moving[k]
+            if ti.static(self.n_bodies > 0):  # each body's share of the move (body_coupling.py)
+                self.boundary.coupling.begin(self.ids[i], self.lambdas[i], self.predicted[i])
             x = self.boundary.project(self.predicted[i], self.predicted[i] + self.deltas[i],
-                                      self.ids[i], tick, iteration, False)
+                                      self.ids[i], tick, iteration, False, 1)
+            if ti.static(self.n_bodies > 0):
+                self.boundary.coupling.commit(self.ids[i])
+                if ti.static(self.use_chebyshev):  # the mix restarts from here: no last move
+                    self.boundary.coupling.forget(self.ids[i])
             if ti.static(self.use_chebyshev):
                 self.iterate_now[i] = x
                 self.iterate_before[i] = x
