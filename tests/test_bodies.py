@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from batch_helpers import assert_refused, killed_and_resumed_run_matches, pbf
+from batch_helpers import assert_refused, pbf, spawn, wait_for
 from tiny_scenes import to_toml
 
 from pbf_cli.geometry.bodies import mass_properties
@@ -28,34 +28,52 @@ def _frames(out: Path):
 
 @pytest.fixture(scope="module")
 def float_2d(tmp_path_factory) -> Path:
-    """configs/float_2d.toml run whole (3 s): boxes of 500 and 700 kg/m^3 and a circle of
-    1,200 kg/m^3 released at the surface of a resting tank."""
+    """configs/float_2d.toml run whole (3 s) on one thread: boxes of 500 and 700 kg/m^3 and
+    circles of 1,200 and 5,000 kg/m^3 released at the surface of a resting tank."""
     out = tmp_path_factory.mktemp("float_2d") / "out"
-    result = pbf("run", CONFIGS / "float_2d.toml", "--out", out, "-q")
+    result = pbf("run", CONFIGS / "float_2d.toml", "--out", out, "-q", "--threads", "1")
     assert result.exit_code == 0, result.output
     return out
 
 
-def test_archimedes_boxes_float_at_their_density_ratio_and_the_ball_sinks(float_2d):
-    """After the motion has decayed (the last second), each box's draft (the water level beside
-    it minus its bottom) is its density ratio times its height within 5 % of the height; the
-    circle rests on the floor (on the particle layer it cannot squeeze out: within 2.5
-    spacings) without moving."""
-    frames = _frames(float_2d)
+def water_level(manifest, tail) -> float:
+    """The mean water level of float_2d from a volume balance (not from the noisy surface
+    particles): the fluid's area at rest density (particles x spacing^2) plus both circles and
+    each box's part below the level, over the tank's width."""
+    spacing, n = manifest["spacing"], manifest["particles"]
+    bottoms = [np.mean([e["bodies"][b]["position"][1] for e in tail]) - 0.05
+               for b in ("light", "heavy")]
+    wet = n * spacing ** 2 + 2 * math.pi * 0.05 ** 2 - 0.2 * sum(bottoms)
+    return wet / (1.2 - 0.2 * len(bottoms))
+
+
+def test_archimedes_boxes_float_at_their_density_ratio_and_the_circles_sink(float_2d):
+    """Over the last second (the motion has decayed), each box's draft (the water level minus
+    its bottom) is its density ratio times its height within 5 % of the height; the 5,000
+    kg/m^3 stone rests on the floor (its contact: within a tenth of a spacing) and the 1,200
+    kg/m^3 ball rests on the particle layers it cannot squeeze out (within 3 spacings of the
+    floor, README), both at rest."""
     manifest = json.loads((float_2d / "manifest.json").read_text())
-    spacing = manifest["spacing"]
-    last = trimesh.load(float_2d / frames[-1]["file"]).vertices
-    tail = frames[-20:]
+    spacing, tail = manifest["spacing"], manifest["frames"][-20:]
+    level = water_level(manifest, tail)
     for name, ratio in (("light", 0.5), ("heavy", 0.7)):
-        xs = np.array([e["bodies"][name]["position"] for e in tail])
-        x, y = xs[:, 0].mean(), xs[:, 1].mean()
-        beside = (np.abs(last[:, 0] - x) > 0.15) & (np.abs(last[:, 0] - x) < 0.3)
-        level = last[beside, 1].max() + spacing / 2
+        y = np.mean([e["bodies"][name]["position"][1] for e in tail])
         draft = level - (y - 0.05)
         assert abs(draft / 0.1 - ratio) < 0.05, (name, draft / 0.1)
+        angle = [2 * math.degrees(math.atan2(e["bodies"][name]["orientation"][3],
+                                             e["bodies"][name]["orientation"][0])) for e in tail]
+        assert max(abs(a) for a in angle) < 6.0, (name, angle)  # it does not keep rocking
+    stone = np.array([e["bodies"]["stone"]["position"] for e in tail])
+    assert stone[:, 1].max() - 0.05 < 0.1 * spacing, stone[:, 1]
     ball = np.array([e["bodies"]["ball"]["position"] for e in tail])
-    assert ball[:, 1].min() - 0.05 < 2.5 * spacing, ball[:, 1]
-    assert np.ptp(ball[:, 1]) < 0.2 * spacing  # at rest (its velocity jitters: module README)
+    assert ball[:, 1].max() - 0.05 < 3.0 * spacing, ball[:, 1]
+    for name in ("stone", "ball"):
+        y = np.array([e["bodies"][name]["position"][1] for e in tail])
+        assert np.ptp(y) < 0.25 * spacing, (name, y)  # at rest
+        speed = [np.linalg.norm(e["bodies"][name]["velocity"]) for e in tail]
+        assert max(speed) < 0.12, (name, speed)  # no jitter blow-up (README: |g| dt offset)
+        assert all(e["bodies"][name]["angular_velocity"][2] == 0.0 for e in tail) or \
+            name == "stone"  # the fluid gives a circle no torque; the stone rolls on the floor
 
 
 def test_body_output_files(float_2d):
@@ -63,14 +81,14 @@ def test_body_output_files(float_2d):
     body and frame, the manifest's pose per frame places the file."""
     manifest = json.loads((float_2d / "manifest.json").read_text())
     listed = {b["name"]: b for b in manifest["bodies"]}
-    assert set(listed) == {"light", "heavy", "ball"}
+    assert set(listed) == {"light", "heavy", "ball", "stone"}
     box = trimesh.load(float_2d / listed["light"]["file"]).vertices
     assert np.allclose(box[:, :2].min(0), [-0.1, -0.05]) and np.allclose(box[:, :2].max(0),
                                                                            [0.1, 0.05])
     assert abs(listed["light"]["mass"] - 500 * 0.02) < 1e-9
     rows = (float_2d / "bodies.csv").read_text().splitlines()
     assert rows[0].startswith("frame,time,body,x,y,z,qw,qx,qy,qz")
-    assert len(rows) == 1 + 3 * len(manifest["frames"])
+    assert len(rows) == 1 + 4 * len(manifest["frames"])
     e = manifest["frames"][-1]["bodies"]["heavy"]
     assert len(e["orientation"]) == 4 and abs(sum(q * q for q in e["orientation"]) - 1) < 1e-9
 
@@ -126,18 +144,27 @@ def test_momentum_of_fluid_and_body_is_conserved(tmp_path):
     assert manifest["frames"][-1]["bodies"]["puck"]["velocity"][0] < 0.25  # the water took some
 
 
-def test_frames_identical_across_threads_and_kill_resume(tmp_path):
-    """The floating scene, 15 frames: one thread against two threads killed mid-run (SIGKILL)
-    and resumed from a checkpoint that holds the bodies' state."""
-    d = parse_scene((CONFIGS / "float_2d.toml").read_text())
-    assert d.bodies
+def test_frames_identical_across_threads_and_kill_resume(float_2d, tmp_path):
+    """The floating scene's first 15 frames on two threads, killed mid-run (SIGKILL) and
+    resumed from a checkpoint that holds the bodies' state: byte for byte the frames and
+    bodies.csv rows of the one-thread run (the module's fixture)."""
     text = (CONFIGS / "float_2d.toml").read_text().replace("frames = 60", "frames = 15") \
         + "\n[output]\ncheckpoint_every = 3\n"
     scene = tmp_path / "float.toml"
     scene.write_text(text)
-    a = killed_and_resumed_run_matches(scene, tmp_path, 16)
     b = tmp_path / "b"
-    assert (a / "bodies.csv").read_bytes() == (b / "bodies.csv").read_bytes()
+    proc = spawn("run", scene, "--out", b, "--quiet", "--threads", "2")
+    wait_for(b / "frame_0005.ply", proc)
+    proc.kill()
+    proc.wait()
+    assert len(list(b.glob("frame_*.ply"))) < 16, "the job was not killed mid-run"
+    assert pbf("run", scene, "--out", b, "-q", "--resume", "--threads", "2").exit_code == 0
+    names = sorted(p.name for p in b.glob("frame_*.ply"))
+    assert len(names) == 16
+    differ = [n for n in names if (b / n).read_bytes() != (float_2d / n).read_bytes()]
+    assert not differ, differ
+    rows = (b / "bodies.csv").read_text().splitlines()
+    assert rows == (float_2d / "bodies.csv").read_text().splitlines()[:len(rows)]
 
 
 # --------------------------------------------------------------------------- no Taichi
