@@ -115,6 +115,35 @@ def test_energy_of_fluid_and_bodies_never_grows(float_2d):
     assert max(energies[1:]) - energies[0] < 0.01 * scale, np.subtract(energies, energies[0])
 
 
+FLOAT_3D = {
+    "scene": {"name": "float_cube", "dimension": 3, "frames": 20, "fps": 10},
+    "domain": {"min": [0.0, 0.0, 0.0], "max": [0.8, 0.5, 0.8]},
+    "fluid": {"spacing": 0.04, "block": [{"min": [0.0, 0.0, 0.0], "max": [0.8, 0.28, 0.8]}]},
+    "body": [{"name": "box", "box": {"min": [-0.1, -0.05, -0.1], "max": [0.1, 0.05, 0.1]},
+              "translate": [0.4, 0.31, 0.4], "density": 500.0}],
+}
+
+
+@pytest.mark.slow
+def test_archimedes_3d_box_floats_at_its_density_ratio(tmp_path):
+    """A 0.2 x 0.1 x 0.2 m box of 500 kg/m^3 released 0.02 m deep in a small 3D tank (spacing
+    0.04, 2,764 particles; benchmarks/float_3d_archimedes.py runs it longer): over the last
+    0.5 s of 2 s it floats upright at a draft of half its height within 6 % of the height (the
+    level from the volume balance, as in 2D)."""
+    scene = tmp_path / "cube.toml"
+    scene.write_text(to_toml(FLOAT_3D))
+    out = tmp_path / "out"
+    assert pbf("run", scene, "--out", out, "-q").exit_code == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    spacing, n, tail = manifest["spacing"], manifest["particles"], manifest["frames"][-5:]
+    bottom = np.mean([e["bodies"]["box"]["position"][1] for e in tail]) - 0.05
+    level = (n * spacing ** 3 - 0.04 * bottom) / (0.64 - 0.04)
+    assert abs((level - bottom) / 0.1 - 0.5) < 0.06, (level - bottom) / 0.1
+    for e in tail:
+        w = e["bodies"]["box"]["orientation"][0]
+        assert 2 * math.degrees(math.acos(min(abs(w), 1.0))) < 10.0, e["bodies"]["box"]
+
+
 ZERO_G = {
     "scene": {"name": "momentum", "dimension": 2, "frames": 12, "fps": 60},
     "domain": {"min": [0.0, 0.0], "max": [0.8, 0.8]},

@@ -16,7 +16,9 @@ the same bits on every CPU and thread count. Per substep of length dt (runner.py
 
        v' = v_c + (M g dt + J) / (M + m_a),     w' = w_c + I^-1 (L - dt w x (I w)) / (1 + k_a),
 
-   v_c, w_c: the velocities after the contacts. m_a = max(C_A rho_f V - M, 0) and
+   v_c, w_c: the velocities after the contacts. A sphere or circle takes L = 0 (a free-slip
+   fluid pushes it along its normals, all through its centre; the distance grid's off-radial
+   gradients gave it a false torque that spun it up). m_a = max(C_A rho_f V - M, 0) and
    k_a = max(C_A rho_f / rho_b - 1, 0): zero for a body at least as dense as C_A rho_f, so
    a heavy or neutral body moves exactly as the measured forces say. The remedy for light
    bodies: the impulse J holds the reaction of the fluid layer the body pushed in the substep,

@@ -5,12 +5,16 @@ A body is a turning obstacle of the boundary (boundary.py) whose pose the rigid-
 (sim/bodies.py) sets each substep. Every change the body's boundary makes to a particle's
 predicted position in the substep is recorded for that particle, per body:
 
-- in each Jacobi pass, the body's share of the position correction, lambda_i grad_i C_i^body
-  (the body's mirrored-lattice gradient, boundary.py), and the continuous-collision push out of
-  the body (`project`);
+- in each Jacobi pass and each local peak pass, the body's share of the position correction,
+  lambda_i grad_i C_i^body (the body's mirrored-lattice gradient, boundary.py), and the
+  continuous-collision push out of the body (`project`): R (b - p), p and b the particle
+  before and after in the body's frame, exactly zero where the body does not touch it (not the
+  round trip R (R^T (x - T)) + T - x, whose float32 error, ~1e-7 |x| on every particle, summed
+  into a false torque that grew as N |x|^2);
 - with the Chebyshev mix x' = omega (J(x) - x_prev) + x_prev (Wang 2015), the body's share of
   the move is s_k = omega_k d_k + (omega_k - 1) s_(k-1) (d_k: its share of the Jacobi step,
-  s_(k-1): of the last move), plus the push of the mix's own projection;
+  s_(k-1): of the last move; zero after a local pass, which restarts the mix), plus the push
+  of the mix's own projection;
 - in the prediction, the push of a body that moved into the particle.
 
 The particle's velocity is (x* - x) / dt, so the body gave it the momentum m Dx_i^body / dt, and
