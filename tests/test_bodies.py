@@ -1,6 +1,7 @@
 """Issue 25: two-way coupled rigid bodies. Archimedes measured from a run's output (the bundled
-2D floating scene), momentum exchanged both ways, identical bytes across thread counts and
-kill -9 + --resume, the output files, mass properties and the bad-input refusals."""
+2D floating scene, run once for the module; a small 3D tank), heavy circles on the floor,
+momentum exchanged both ways, identical bytes across thread counts and kill -9 + --resume
+(against the module's run), the output files, mass properties and the bad-input refusals."""
 
 from __future__ import annotations
 
