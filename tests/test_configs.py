@@ -17,7 +17,7 @@ from pbf_cli.scene.parse import load_scene
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 NAMES = ["paper_2d", "paper_3d", "dam_break_2d", "dam_break_3d", "obstacle_3d", "fill_3d",
          "dam_break_obstacle_3d", "paddle_3d", "paddle_2d", "pour_2d", "pour_3d", "channel_2d",
-         "channel_3d"]
+         "channel_3d", "float_2d", "float_3d", "drop_3d"]
 
 
 def test_the_bundled_scenes_are_there():
@@ -46,6 +46,9 @@ EXPECTED = {  # name: (dimension, particles)
     "pour_3d": (3, 0),
     "channel_2d": (2, 1888),
     "channel_3d": (3, 3516),
+    "float_2d": (2, None),
+    "float_3d": (3, None),
+    "drop_3d": (3, None),
 }
 
 
@@ -112,8 +115,8 @@ def test_bundled_scene_runs_two_frames(tmp_path, name):
     assert result.exit_code == 0, result.output
     sc = load_scene(CONFIGS / f"{name}.toml")
     names = sorted(p.name for p in out.iterdir() if p.name != "checkpoint")
-    assert names == ["frame_0000.ply", "frame_0001.ply", "frame_0002.ply", "manifest.json"] + \
-        (["obstacles"] if sc.obstacles else [])
+    assert names == sorted(["frame_0000.ply", "frame_0001.ply", "frame_0002.ply", "manifest.json"] +
+        (["obstacles"] if sc.obstacles else []) + (["bodies", "bodies.csv"] if sc.bodies else []))
     manifest = json.loads((out / "manifest.json").read_text())
     lo, hi = np.array(sc.domain.min), np.array(sc.domain.max)
     for entry in manifest["frames"]:

@@ -90,6 +90,8 @@ def save_checkpoint(out: Path, state: dict[str, Any], scene_sha256: str, pbf_ver
     }
     flows = {k: np.asarray(v) for k, v in state.items() if k.startswith("flow_")}
     arrays.update(flows)  # a changing count's books (sim/flow.py FlowBooks)
+    if state.get("body_state") is not None:  # rigid bodies (issue 25): x, q, v, w, ... per body
+        arrays["body_state"] = np.ascontiguousarray(state["body_state"], dtype=np.float64)
     path = d / checkpoint_name(frame)
     write_atomic(path, lambda f: np.savez(f, **arrays))
     behind = [p for f, p in list_checkpoints(out) if f <= frame]
@@ -134,6 +136,8 @@ def load_checkpoint(path: Path) -> Checkpoint:
                  walls_min=tuple(float(x) for x in data["walls_min"]),
                  walls_max=tuple(float(x) for x in data["walls_max"]),
                  origin=tuple(float(x) for x in data.get("origin", np.zeros(dim))))
+    if "body_state" in data:
+        state["body_state"] = data["body_state"]
     return Checkpoint(Path(path), state["frame"], state["time"], str(data["scene_sha256"]), state)
 
 

@@ -74,7 +74,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     root = _Table(src, "", data)
     # A misspelt table is reported as such, not as the missing table it was meant to be.
     root.known = ["scene", "domain", "fluid", "solver", "pusher", "output", "obstacle",
-                  "emitter", "sink"]
+                  "emitter", "sink", "body"]
     for name in data:
         if name not in root.known:
             raise root.error(name, "unknown key (check the spelling); known tables: "
@@ -104,8 +104,14 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     sinks = parse_sinks(root, src, dim, domain)
     fluid = _fluid(root, src, dim, domain, has_emitters=bool(emitters))
     obstacles = parse_obstacles(root, src, dim, domain)
+    from .bodies import parse_bodies  # issue 25: rigid bodies (scene/bodies.py)
+
+    bodies = parse_bodies(root, src, dim, domain, obstacles, fluid.spacing)
     flow = bool(emitters or sinks or domain.open)
-    solver = _solver(root, src, dim, has_obstacles=bool(obstacles), has_flow=flow)
+    if bodies and flow:
+        raise SceneError(src, "body", "rigid bodies in a scene whose fluid comes and goes "
+                                      "(emitters, sinks, open faces) are not supported yet")
+    solver = _solver(root, src, dim, has_obstacles=bool(obstacles or bodies), has_flow=flow)
     check_open_faces(src, domain.open, solver.gravity, bool(emitters))
     pusher = _pusher(root, dim, domain, fluid)
 
@@ -127,7 +133,7 @@ def parse_scene(text: str, src: str = "<scene>") -> Scene:
     if flow and "id" not in output.attributes:  # every frame of a changing count carries ids
         output = dataclasses.replace(output, attributes=output.attributes + ("id",))
     return Scene(info, domain, fluid, solver, pusher, output, obstacles, emitters, sinks,
-                 source=src)
+                 source=src, bodies=bodies)
 
 
 def _surface(t: _Table, dim: int) -> Surface | None:
