@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/body_checks_2d.py held        # box held upright and tilted
     .venv/bin/python benchmarks/body_checks_2d.py circles     # circles held mid-depth
     .venv/bin/python benchmarks/body_checks_2d.py roll [--length 1.2] [--density 500]
-    .venv/bin/python benchmarks/body_checks_2d.py release [--density 100]
+    .venv/bin/python benchmarks/body_checks_2d.py release|drop [--density 100]
 
 All in a tank 1.2 m wide (roll: --length), water 0.3 m deep, spacing 0.02, the default mode.
 
@@ -14,8 +14,10 @@ All in a tank 1.2 m wide (roll: --length), water 0.3 m deep, spacing 0.02, the d
 - circles: circles of radius 0.05 and 0.1 m held mid-depth: the force up against rho g pi r^2.
 - roll: the box (its density) at its equilibrium draft, x and y fixed, started at rest with
   1.22 rad/s: its angle every 0.04 s for 3 s, the zero crossings and the extremes (the
-  decay), against the period 2 pi sqrt(I (1 + k_a) / (M g GM)) (k_a: the remedy's).
+  decay), against the dry period 2 pi sqrt(I / (M g GM)) (no added inertia of the fluid).
 - release: the box free, at its equilibrium draft, released tilted 10 degrees.
+- drop: the box free, dropped tilted 20 degrees from 0.01 m above the water (its centre at
+  0.36 m).
 """
 
 from __future__ import annotations
@@ -124,7 +126,7 @@ def oscillation(frames, name="box") -> None:
 def formula(density) -> float:
     d, b, h = density / 1000 * 0.1, 0.2, 0.1
     mass = density * b * h
-    inertia = mass * (b * b + h * h) / 12 * (1 + max(1000 / density - 1, 0))
+    inertia = mass * (b * b + h * h) / 12
     gm = b * b / (12 * d) + d / 2 - h / 2
     return 2 * math.pi * math.sqrt(inertia / (mass * 9.81 * gm))
 
@@ -138,17 +140,19 @@ def roll(length, density) -> None:
     oscillation(frames)
 
 
-def release(density) -> None:
+def release(density, drop=False) -> None:
     d = density / 1000 * 0.1
-    frames, _ = run(tank([box(density, translate=[0.6, 0.3 - d + 0.05], rotate=10.0)],
+    y, tilt = (0.36, 20.0) if drop else (0.3 - d + 0.05, 10.0)
+    frames, _ = run(tank([box(density, translate=[0.6, y], rotate=tilt)],
                          frames=150, fps=50), "release")
-    print(f"released at 10 deg, box {density} kg/m^3 (formula: {formula(density):.3f} s)")
+    print(f"{'dropped' if drop else 'released'} at {tilt:.0f} deg, box {density} kg/m^3 "
+          f"(formula: {formula(density):.3f} s)")
     oscillation(frames)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("check", choices=["held", "circles", "roll", "release"])
+    ap.add_argument("check", choices=["held", "circles", "roll", "release", "drop"])
     ap.add_argument("--length", type=float, default=1.2)
     ap.add_argument("--density", type=float, default=None)
     args = ap.parse_args()
@@ -159,7 +163,7 @@ def main() -> None:
     elif args.check == "roll":
         roll(args.length, args.density or 500.0)
     else:
-        release(args.density or 100.0)
+        release(args.density or 100.0, drop=args.check == "drop")
 
 
 if __name__ == "__main__":

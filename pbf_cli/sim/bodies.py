@@ -14,19 +14,23 @@ the same bits on every CPU and thread count. Per substep of length dt (runner.py
    velocities take the impulses (symplectic Euler, the fluid's impulse lagged by one substep in
    the position):
 
-       v' = v_c + (M g dt + J) / (M + m_a),     w' = w_c + I^-1 (L - dt w x (I w)) / (1 + k_a),
+       v' = v_c + (M g dt + J) / (M + m_a),     w' = w_c + I^-1 (L - dt w x (I w)),
 
    v_c, w_c: the velocities after the contacts. A sphere or circle takes L = 0 (a free-slip
    fluid pushes it along its normals, all through its centre; the distance grid's off-radial
-   gradients gave it a false torque that spun it up). m_a = max(C_A rho_f V - M, 0) and
-   k_a = max(C_A rho_f / rho_b - 1, 0): zero for a body at least as dense as C_A rho_f, so
-   a heavy or neutral body moves exactly as the measured forces say. The remedy for light
+   gradients gave it a false torque that spun it up). m_a = max(C_A rho_f V - M, 0): zero for
+   a body at least as dense as C_A rho_f, so a heavy or neutral body moves exactly as the
+   measured forces say. The remedy for light
    bodies: the impulse J holds the reaction of the fluid layer the body pushed in the substep,
    and a body lighter than about half that layer overshoots it each substep and diverges (the
    added-mass instability of explicit coupling, Causin et al. 2005; Banks et al. 2017); with
    the added inertia the light body answers the net force as if it were C_A rho_f V heavy. No
    equilibrium changes (at rest J = -M g dt, whatever m_a: Archimedes holds), only how fast a
-   light body gets there (its transients are slower than the physical ones).
+   light body gets there (its transients are slower than the physical ones). The rotation has
+   no such term: with the body's pushes measured exactly (body_coupling.py), a 100 kg/m^3 box
+   dropped in at 20 degrees settles in its roll within 1 s without one (README), and the added
+   inertia C_A rho_f / rho_b - 1 it had slowed the roll by a factor of 2 (an earlier false
+   torque, from the float32 round trip of every particle, had made a light body spin up).
 
 Contacts (a simple model): the body's support points (corners, a sphere's centre with its
 radius, a mesh's hull vertices) against each wall plane, and its surface samples against each
@@ -95,7 +99,6 @@ class Body:
         self.inertia0 = tuple(tuple(x * density for x in row) for row in props.inertia)
         # a light body answers the net force as if it were C_A rho_f V heavy (module docstring)
         self.added_mass = max(C_A * fluid_density * props.volume - self.mass, 0.0)
-        self.added_ratio = max(C_A * fluid_density / density - 1.0, 0.0)
         self.centre0 = tuple(props.centre)
         dim = self.dim
         if dim == 3:
@@ -342,7 +345,7 @@ class RigidBodies:
             else:
                 dw = (ang[0] / b.inertia0[0][0],)
                 names = ("rz",)
-            w = tuple(ws + (we - ws) + dwi / (1.0 + b.added_ratio)
+            w = tuple(ws + (we - ws) + dwi
                       for ws, we, dwi in zip(b.w, b.w_end, dw))
             w = b._mask(w, names)
             b.x, b.q, b.v, b.w = b.x_end, b.q_end, v, w
