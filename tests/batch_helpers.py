@@ -36,6 +36,16 @@ def pbf(*args) -> "CliRunner.Result":
     return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 
+def flush_kernels() -> None:
+    """Write the kernels this process compiled to Taichi's offline cache now (Taichi writes it
+    when a program ends: at the next ti.init or at exit), so that a `pbf` subprocess started
+    next loads them instead of compiling them again (with an empty cache, seconds per scene).
+    Only between runs: it ends this process's Taichi program."""
+    import taichi as ti
+
+    ti.reset()
+
+
 def spawn(*args, **kw) -> subprocess.Popen:
     env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0", "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([*PBF, *map(str, args)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -81,16 +91,22 @@ def same_frames(a: Path, b: Path) -> list[str]:
     return sorted(n for n in fa.keys() | fb.keys() if fa.get(n) != fb.get(n))
 
 
-__all__ = ["PBF", "ROOT", "write_scene", "pbf", "spawn", "wait_for", "stop", "frames", "digests",
+__all__ = ["PBF", "ROOT", "write_scene", "pbf", "flush_kernels", "spawn", "wait_for", "stop", "frames", "digests",
            "same_frames"]
 
 
 def killed_and_resumed_run_matches(scene: Path, tmp_path: Path, frames: int) -> Path:
     """A run on one thread (returned), and a run on two threads killed (SIGKILL) after frame 5
     and resumed: asserts every one of the `frames` frames is identical; the one-thread run's
-    folder is returned for further checks."""
+    folder is returned for further checks. Past frame 5 a scene needs a few frames only (the
+    kill must land before the last; 9 do)."""
     a, b = tmp_path / "a", tmp_path / "b"
     assert pbf("run", scene, "--out", a, "-q", "--threads", "1").exit_code == 0
+    # Taichi's cache holds kernels per thread count, and a killed process writes none: one
+    # frame on two threads here fills it for the killed run and the resumed one
+    assert pbf("run", scene, "--out", tmp_path / "warm", "-q", "--threads", "2",
+               "--frames", "1").exit_code == 0
+    flush_kernels()
     proc = spawn("run", scene, "--out", b, "--quiet", "--threads", "2")
     wait_for(b / "frame_0005.ply", proc)
     proc.kill()

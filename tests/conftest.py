@@ -26,3 +26,32 @@ def write_scene(tmp_path):
         return p
 
     return write
+
+
+# pytest-xdist (make test: -n auto --dist loadgroup) hands tests to its workers in collection
+# order, so the wall time is at least the longest test's; the longest start first: the emulated
+# CPU runs (tests/test_portable.py, minutes each), then the longer simulations. Approximate
+# seconds on a quiet 2-core machine with an empty Taichi cache; a test missing here runs after
+# these, in file order.
+FIRST = {
+    "test_portable.py::test_frames_identical_on_another_cpu[obstacles_3d": 300,
+    "test_portable.py::test_frames_identical_on_another_cpu[levers_3d": 110,
+    "test_verify_metrics.py": 30,
+    "test_hard_cases.py::test_random_small_scenes": 29,
+    "test_turning.py::test_turning_frames_identical": 24,
+    "test_trust.py::test_redone_frames": 24,
+    "test_turning.py::test_a_3d_box_turned": 20,
+    "test_configs.py::test_bundled_scene_runs_two_frames[paddle_3d]": 18,
+    "test_trust.py::test_a_tank_with_no_solver_keys_settles_accurately": 15,
+    "test_obstacles.py::test_obstacle_frames_identical": 14,
+    "test_coarse.py::test_two_level_default": 14,
+}
+
+
+def _expected_seconds(item) -> int:
+    name = item.nodeid.rsplit("/", 1)[-1]
+    return max((s for k, s in FIRST.items() if name.startswith(k)), default=0)
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=_expected_seconds, reverse=True)  # stable: the rest keep their order

@@ -393,10 +393,10 @@ def test_obstacle_frames_identical_across_threads_and_kill_resume(tmp_path):
     from batch_helpers import killed_and_resumed_run_matches
 
     scene = tmp_path / "s.toml"
-    scene.write_text(POOL_2D.format(frames=14) + "[[obstacle]]\n"
+    scene.write_text(POOL_2D.format(frames=8) + "[[obstacle]]\n"
                      'circle = { centre = [0.0, 0.0], radius = 0.05 }\n'
                      'keyframes = [[0.0, [0.15, 0.1]], [0.25, [0.9, 0.1]]]\n')
-    a = killed_and_resumed_run_matches(scene, tmp_path, 15)
+    a = killed_and_resumed_run_matches(scene, tmp_path, 9)  # its move ends at 0.25 s: frame 7.5
     run = CliRunner().invoke
     result = run(main, ["probe", str(a), "--at", "0.5", "--at", "0.95"])  # pool: 0.3..0.7 m
     assert result.exit_code == 0, result.output

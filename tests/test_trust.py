@@ -16,7 +16,7 @@ from pbf_cli.io.ply import read_ply
 from pbf_cli.scene.parse import parse_scene
 from pbf_cli.solver.model import build_model, kernel_value
 
-from batch_helpers import digests, pbf, same_frames, spawn, wait_for
+from batch_helpers import digests, flush_kernels, pbf, same_frames, spawn, wait_for
 
 # Three resting tanks, each filling its box's width: 20 layers in 2D and 3D, and 60 in 2D.
 TANKS = {
@@ -241,13 +241,16 @@ def test_a_target_missed_at_max_substeps_fails_with_one_line(tmp_path):
 
 def test_redone_frames_are_the_same_bytes_across_threads_and_through_resume(tmp_path):
     # The tank's first frame is redone (4 -> 8 -> 16 -> 32 substeps); the controller then keeps
-    # 32 (the floor is in the checkpoint).
-    scene = write(tmp_path, tank_toml("2d", frames=20).replace(
+    # 32 (the floor is in the checkpoint). Every frame after the first takes that floor in one
+    # attempt, so 8 frames leave the killed run (after frame 4) frames to redo from its
+    # checkpoint as 20 did.
+    scene = write(tmp_path, tank_toml("2d", frames=8).replace(
         "[fluid]", "[output]\ncheckpoint_every = 1\n[fluid]"))
     ref = tmp_path / "threads2"
     assert pbf("run", scene, "--out", ref, "--threads", "2", "--quiet").exit_code == 0
     frames = manifest(ref)["frames"]
     assert frames[1]["attempts"] > 1
+    flush_kernels()  # the subprocesses load the kernels the run above compiled
     proc = spawn("run", scene, "--out", tmp_path / "threads1", "--threads", "1", "--quiet")
     assert pbf("run", scene, "--out", tmp_path / "default", "--quiet").exit_code == 0
     assert proc.wait(timeout=300) == 0

@@ -238,8 +238,8 @@ def test_turning_frames_identical_across_threads_and_kill_resume(tmp_path):
     (at t = 0) where the plate is then."""
     from batch_helpers import killed_and_resumed_run_matches
 
-    scene = _paddle_scene(tmp_path, 14, 30)
-    a = killed_and_resumed_run_matches(scene, tmp_path, 15)
+    scene = _paddle_scene(tmp_path, 8, 30)  # 0.27 s: the plate turns 286 degrees
+    a = killed_and_resumed_run_matches(scene, tmp_path, 9)
 
     manifest = json.loads((a / "manifest.json").read_text())
     (listed,) = manifest["obstacles"]

@@ -20,6 +20,8 @@ from pbf_cli.io.verify_metrics import compare_metrics
 from batch_helpers import pbf
 
 ROOT = Path(__file__).resolve().parents[1]
+# The three tests share one module fixture (three runs): one pytest-xdist worker runs them all.
+pytestmark = pytest.mark.xdist_group("verify_metrics")
 
 
 def coarse_dam_break(tmp_path: Path, name: str, gravity: str = "-9.81", extra: str = "") -> Path:
