@@ -9,9 +9,10 @@ second), so the count doubles in about 0.6 s. For the first and the last third o
 (after a warm-up frame that compiles the kernels) it prints the median wall time per
 particle-substep (fixed mode, 10 substeps x 4 iterations a frame: the same work per substep
 whatever the splash) and the ratio last/first: flat means the emitter's bookkeeping costs
-nothing that grows with the count beyond the particles themselves. Then the same tank without the emitter,
-seeded with the final count (a 0.32 m layer) and stepped as many frames, for reference: its
-ns/particle-substep is what the same particles cost in a scene whose count never changes.
+nothing that grows with the count beyond the particles themselves. Then the same tank without
+the emitter, seeded with about the first third's count (a 0.18 m layer) and with the last
+third's (0.32 m), each stepped as many frames, for reference: what the same number of particles
+costs in a scene whose count never changes.
 """
 
 from __future__ import annotations
@@ -56,12 +57,15 @@ def main() -> None:
     medians = measure(Simulation(parse_scene(SCENE.format(frames=args.frames))), args.frames,
                       ("first", "last"))
     print(f"last / first: {medians[1][0] / medians[0][0]:.3f} per particle-substep")
-    static = SCENE.split("[[emitter]]")[0].replace("max = [0.6, 0.15, 0.6]",
-                                                    "max = [0.6, 0.32, 0.6]")
-    static += "[solver]\nsubsteps = 10\niterations = 4\n"
-    ref = measure(Simulation(parse_scene(static.format(frames=args.frames))), args.frames,
-                  ("static",))
-    print(f"emitter's last third / static tank of its count: {medians[1][0] / ref[0][0]:.3f}")
+    refs = []
+    for depth, name in (("0.18", "static"), ("0.32", "static")):
+        static = SCENE.split("[[emitter]]")[0].replace("max = [0.6, 0.15, 0.6]",
+                                                        f"max = [0.6, {depth}, 0.6]")
+        static += "[solver]\nsubsteps = 10\niterations = 4\n"
+        refs.append(measure(Simulation(parse_scene(static.format(frames=args.frames))),
+                            args.frames, (name,))[0])
+    print(f"emitter / static tank of its count: first third {medians[0][0] / refs[0][0]:.3f}, "
+          f"last third {medians[1][0] / refs[1][0]:.3f}")
 
 
 def measure(sim, frames: int, names) -> list:
