@@ -279,3 +279,57 @@ def _houdini_matrix(run, name: str, frame: int):
         del sys.modules["hou"]
     (matrix,) = got
     return matrix
+
+
+SPIN_2D = """
+[scene]
+name = "spin"
+dimension = 2
+frames = 9
+fps = 30
+
+[domain]
+min = [0.0, 0.0]
+max = [0.4, 0.4]
+
+[fluid]
+spacing = 0.01
+
+[[fluid.block]]
+min = [0.0, 0.0]
+max = [0.4, 0.3]
+
+[solver]
+max_density_error = 0.002  # the lattice seeded round a circle starts a little compressed
+
+[[obstacle]]
+name = "disk"
+circle = {{ centre = [0.2, 0.15], radius = 0.06 }}
+angular_velocity = 10.0
+pivot = [0.2, 0.15]
+{friction}
+"""
+
+
+def test_a_rough_spinning_disk_drags_the_fluid_round_and_a_smooth_one_does_not(tmp_path):
+    """A disk spinning in place (its surface at 0.6 m/s) moves no fluid when free slip (its
+    surface never moves along its normal); with `friction` the layer touching it is dragged
+    round with it (the solid's velocity there, omega x r), and the drag reaches further out."""
+    swirl = {}
+    for name, friction in (("smooth", ""), ("rough", "friction = 1.0")):
+        scene = tmp_path / f"{name}.toml"
+        scene.write_text(SPIN_2D.format(friction=friction))
+        out = tmp_path / name
+        result = CliRunner().invoke(main, ["run", str(scene), "--out", str(out), "-q"])
+        assert result.exit_code == 0, result.output
+        from pbf_cli.io.ply import read_ply
+
+        d = read_ply(out / "frame_0009.ply")
+        rx, ry = d["x"] - 0.2, d["y"] - 0.15
+        r = np.hypot(rx, ry)
+        ring = (r > 0.06) & (r < 0.08)
+        tangential = (-ry * d["vx"] + rx * d["vy"]) / r  # counter-clockwise, as it turns
+        swirl[name] = float(tangential[ring].mean())
+        assert not (r < 0.06).any()  # never inside it
+    assert abs(swirl["smooth"]) < 0.03, swirl
+    assert swirl["rough"] > 0.15, swirl  # a good part of the surface's 0.6 m/s

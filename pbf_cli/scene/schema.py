@@ -90,6 +90,9 @@ class Obstacle:
     repeat: bool = False  # loop the keyframe schedule
     angular_velocity: tuple[float, ...] = ()  # [rad/s] 3D: axis x rate; 2D: (rate,) about z
     pivot: tuple[float, ...] = ()  # [m] the point (at t = 0) it turns about; moves with it
+    # skin-friction coefficient c_f of its surface, as solver.wall_friction's: the fluid
+    # touching it is dragged towards the solid's own velocity there; None = free slip
+    friction: float | None = None
 
     @property
     def keyed_rotation(self) -> bool:
@@ -386,6 +389,8 @@ class Scene:
             for key in ("angular_velocity", "pivot"):  # absent = not turning: same hashes
                 if not o[key]:
                     del o[key]
+            if o["friction"] is None:
+                del o["friction"]  # free slip, as before the key existed
         return d
 
     def physics_hash(self) -> str:

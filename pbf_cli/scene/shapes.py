@@ -138,8 +138,9 @@ def parse_obstacles(root: _Table, src: str, dim: int, domain: Box) -> tuple[Obst
                 shape = dataclasses.replace(shape, rotate=keyframes[0][2])
         repeat = t.bool("repeat", False)
         spin, pivot = _spin(t, dim, keyframes)
+        friction = t.float("friction", None, lo=0.0, hi=100.0)
         t.done()
-        obstacle = Obstacle(name, shape, keyframes, repeat, spin, pivot)
+        obstacle = Obstacle(name, shape, keyframes, repeat, spin, pivot, friction)
         lo, hi, solid = _solid_bounds(shape, dim, src, t.path)
         if obstacle.turning:
             from ..geometry.solids import swept_bounds

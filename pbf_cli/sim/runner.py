@@ -158,7 +158,9 @@ class Simulation:
         self.solver = PBFSolver(self.model, self.n, s.gravity, lo, hi,
                                 terms_for(scene), seed=scene.scene.seed,
                                 boundary_jitter=s.boundary_jitter, obstacles=obstacles,
-                                turning=turning, bodies=len(self.bodies or ()), **flow_kw)
+                                turning=turning, bodies=len(self.bodies or ()),
+                                obstacle_friction=[o.friction for o in scene.obstacles],
+                                **flow_kw)
         self.solver.set_state(positions - self.origin, velocities)
         if self.flow is not None:
             self.flow.send_nozzles(self.solver, 0.0)

@@ -45,14 +45,16 @@ MARCH_STEPS = 16  # sphere-tracing steps per obstacle and move (then it stops wh
 class Boundary:
     def __init__(self, model: Model, domain_min, domain_max, seed: int = 0,
                  boundary_jitter: float = 0.0, wall_friction=None, obstacles=(), turning=(),
-                 open_faces=(), nozzles=(), bodies: int = 0, particles: int = 0):
+                 open_faces=(), nozzles=(), bodies: int = 0, particles: int = 0,
+                 obstacle_friction=()):
         """obstacles: (origin, cell, shape, values) per obstacle, values (points, dim + 1):
         signed distance and unit outward gradient on the grid (C order); turning: per
         obstacle, whether it turns (else it only translates); none = none turns. open_faces:
         (axis, side) of the tank faces with no wall; nozzles: the emitters' surfaces
         (solver/flow.py's Nozzle), each a piston the fluid cannot pass behind. bodies: how
         many of the last obstacles are rigid bodies, whose pushes on the `particles` particles
-        are recorded (body_coupling.py; none = compiled out)."""
+        are recorded (body_coupling.py; none = compiled out). obstacle_friction: per obstacle,
+        the skin-friction coefficient of its surface (None or 0: free slip)."""
         dim = model.dim
         self.dim = dim
         # per axis: whether its lower / upper face is open (no wall, no wall density)
@@ -102,6 +104,9 @@ class Boundary:
             self._shifts = None
             self.set_obstacle_shifts(np.zeros((self.n_obstacles, dim)),
                                      np.zeros((self.n_obstacles, dim)))
+        cf = [float(c or 0.0) for c in obstacle_friction]
+        self.obstacle_cf = tuple(cf + [0.0] * (self.n_obstacles - len(cf)))
+        self.use_obstacle_drag = any(c > 0.0 for c in self.obstacle_cf)
         self.n_bodies = int(bodies)
         if self.n_bodies:
             from .body_coupling import BodyCoupling
@@ -197,6 +202,8 @@ class Boundary:
     def friction(self, x, v, dt):
         if ti.static(self.use_friction):
             v = self.wall_friction(x, v, dt)
+        if ti.static(self.use_obstacle_drag):
+            v = self.obstacle_drag(x, v, dt)
         return v
 
     # ------------------------------------------------------------------ the tank walls
@@ -412,6 +419,36 @@ class Boundary:
                         density += self.wall_lookup(self.dim - 1, rho)
                         grad -= self.wall_lookup(2 * self.dim - 1, rho) * n
         return self.rest_volume * density, self.rest_volume * grad
+
+    @ti.func
+    def obstacle_drag(self, x, v, dt):
+        """Skin friction on the layer one spacing thick touching an obstacle with a `friction`
+        c_f: the fluid's velocity along the surface, relative to the solid's own there (v + w x
+        r, from where that point of the solid was at the substep's start), obeys dv_t/dt =
+        -c_f |v_t| v_t / d, integrated implicitly as on the walls; the normal part is the
+        contact's. So a rough spinning solid drags fluid round with it."""
+        for o in ti.static(range(self.n_obstacles)):
+            if ti.static(self.obstacle_cf[o] > 0.0):
+                s = ti.Vector.zero(ti.f32, self.dim + 1)
+                was = x
+                n = ti.Vector.zero(ti.f32, self.dim)
+                if ti.static(self.turning[o]):
+                    p = self.into(o, x, False)
+                    s = self.sample(o, p)
+                    was = self.rot_from[o] @ p + self.shift_from[o]
+                    n = self.rot[o] @ self.normal_of(s)
+                else:
+                    s = self.sample(o, x - self.shift[o])
+                    was = x - self.shift[o] + self.shift_from[o]
+                    n = self.normal_of(s)
+                if s[0] < self.spacing:
+                    solid = (x - was) / dt
+                    rel = v - solid
+                    along = rel.dot(n) * n
+                    slip = rel - along
+                    slip = slip / (1.0 + self.obstacle_cf[o] * slip.norm() * dt / self.spacing)
+                    v = solid + along + slip
+        return v
 
     @ti.func
     def collide(self, o: ti.template(), a, b, pid, tick, iteration):

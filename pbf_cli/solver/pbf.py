@@ -68,7 +68,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop, FlowPhases):
     def __init__(self, model: Model, n: int, gravity, domain_min, domain_max, terms: Terms,
                  seed: int = 0, boundary_jitter: float = 0.0, obstacles=(), turning=(),
                  capacity: int | None = None, outlets=(), open_faces=(), nozzles=(),
-                 bodies: int = 0):
+                 bodies: int = 0, obstacle_friction=()):
         dim = model.dim
         n_live = n
         self.dynamic = capacity is not None
@@ -134,7 +134,7 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop, FlowPhases):
                                  boundary_jitter=boundary_jitter, wall_friction=terms.wall_friction,
                                  obstacles=obstacles, turning=turning, open_faces=open_faces,
                                  nozzles=[z.as_static() for z in nozzles], bodies=bodies,
-                                 particles=n)
+                                 particles=n, obstacle_friction=obstacle_friction)
         self.n_bodies = int(bodies)  # the last `bodies` obstacles are rigid bodies (issue 25)
         self.box_lo, self.box_hi = self.boundary.box_lo, self.boundary.box_hi
         self.coarse = None
