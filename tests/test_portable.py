@@ -90,11 +90,13 @@ def run_frames(scene: Path, out: Path, cpu: str | None, frames: str) -> list[str
 
 
 SCENES = {"levers_3d": (LEVERS_3D, "2"), "obstacles_3d": (OBSTACLES_3D, "1")}
-# The suite's pairs cover both CPUs and every feature (each emulated run ~2.5 minutes on a quiet
-# 2-core machine, one per pytest worker); PBF_PORTABLE_ALL=1 (.ci/run) runs every scene under
-# every CPU.
+# The suite runs the levers under Nehalem (no AVX, no FMA: the CPU furthest from the host's);
+# PBF_PORTABLE_ALL=1 runs every scene under every CPU, obstacles_3d under Haswell included
+# (~5 minutes of one worker on a quiet 2-core machine, which kept the suite past 15 minutes
+# with an empty kernel cache: 15 min 43 s, 2026-12-22). benchmarks/portable_scenes.py checks
+# every bundled scene under both CPUs.
 PAIRS = ([(s, c) for s in SCENES for c in CPUS] if os.environ.get("PBF_PORTABLE_ALL")
-         else [("levers_3d", "Nehalem"), ("obstacles_3d", "Haswell")])
+         else [("levers_3d", "Nehalem")])
 
 
 @functools.lru_cache(maxsize=None)
