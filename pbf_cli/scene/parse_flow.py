@@ -109,23 +109,30 @@ def _names(t: _Table, default: str, taken: list) -> str:
     return name
 
 
-def parse_emitters(root: _Table, src: str, dim: int, domain: Box) -> tuple[Emitter, ...]:
-    raw_list = root.raw("emitter")
+def _tables(root: _Table, src: str, key: str) -> list[_Table]:
+    """The [[key]] tables, each checked as it is read; none: []."""
+    raw_list = root.raw(key)
     if raw_list is None:
-        return ()
+        return []
     if not isinstance(raw_list, list) or not raw_list:
-        raise SceneError(src, "emitter", "expected one or more [[emitter]] tables")
+        raise SceneError(src, key, f"expected one or more [[{key}]] tables")
+    return [_Table(src, f"{key}[{i}]", raw) for i, raw in enumerate(raw_list)]
+
+
+def _one_of(t: _Table, kinds: tuple[str, ...], what: str) -> str:
+    present = [k for k in kinds if t.has(k)]
+    if len(present) != 1:
+        raise t.error(present[1] if present else kinds[0],
+                      f"expected exactly one {what}: one of {', '.join(kinds)}"
+                      + (f", got {' and '.join(present)}" if present else ""))
+    return present[0]
+
+
+def parse_emitters(root: _Table, src: str, dim: int, domain: Box) -> tuple[Emitter, ...]:
     out: list[Emitter] = []
-    kinds = EMITTER_KINDS[dim]
-    for i, raw in enumerate(raw_list):
-        t = _Table(src, f"emitter[{i}]", raw)
+    for i, t in enumerate(_tables(root, src, "emitter")):
         name = _names(t, f"emitter{i}", [e.name for e in out])
-        present = [k for k in kinds if t.has(k)]
-        if len(present) != 1:
-            raise t.error(present[1] if present else kinds[0],
-                          f"expected exactly one surface: one of {', '.join(kinds)}"
-                          + (f", got {' and '.join(present)}" if present else ""))
-        kind = present[0]
+        kind = _one_of(t, EMITTER_KINDS[dim], "surface")
         has_keys = t.has("keyframes")
         s = t.table(kind)
         if has_keys and s.has("centre"):
@@ -190,22 +197,10 @@ def _inside(t: _Table, key: str, c, normal, domain: Box) -> None:
 
 
 def parse_sinks(root: _Table, src: str, dim: int, domain: Box) -> tuple[Sink, ...]:
-    raw_list = root.raw("sink")
-    if raw_list is None:
-        return ()
-    if not isinstance(raw_list, list) or not raw_list:
-        raise SceneError(src, "sink", "expected one or more [[sink]] tables")
     out: list[Sink] = []
-    kinds = SINK_KINDS[dim]
-    for i, raw in enumerate(raw_list):
-        t = _Table(src, f"sink[{i}]", raw)
+    for i, t in enumerate(_tables(root, src, "sink")):
         name = _names(t, f"sink{i}", [s.name for s in out])
-        present = [k for k in kinds if t.has(k)]
-        if len(present) != 1:
-            raise t.error(present[1] if present else kinds[0],
-                          f"expected exactly one shape: one of {', '.join(kinds)}"
-                          + (f", got {' and '.join(present)}" if present else ""))
-        kind = present[0]
+        kind = _one_of(t, SINK_KINDS[dim], "shape")
         s = t.table(kind)
         if kind == "box":
             lo, hi = s.vector("min", dim), s.vector("max", dim)
