@@ -249,16 +249,16 @@ class Flow:
             c0, c1 = np.asarray(e.centre_at(t0)), np.asarray(e.centre_at(t1))
             centres.append(c1)
             v_now = e.speed_at(t1)
-            if e.speed_at(t0) == 0.0 and v_now == 0.0:
-                continue
             left = None if e.count is None else e.count - int(b.emitted[k])
             if left is not None and left <= 0:
                 continue
             b.pistons[k] += emitted_distance(e, t0, t1)  # exact for the linear schedule
             pitch = LAYER_PITCH * self.d
             layers = int(math.floor(b.pistons[k] / pitch + 1e-9))
-            if layers == 0 or b.full:
-                b.pistons[k] = min(b.pistons[k], pitch) if b.full else b.pistons[k]
+            if b.full:  # emission stopped at the budget: the piston waits at one pitch
+                b.pistons[k] = min(b.pistons[k], pitch)
+                continue
+            if layers == 0:
                 continue
             b.pistons[k] -= layers * pitch
             velocity = v_now * p.normal + (c1 - c0) / dt

@@ -164,11 +164,9 @@ class PBFSolver(DensityConstraint, OptionalTerms, PairLoop, FlowPhases):
 
     @ti.func
     def live(self):
-        """The particles the loops run over: all n, or the live count where it can change."""
-        n = self.n
-        if ti.static(self.dynamic):
-            n = self.count[None]
-        return n
+        """The particles the loops run over: all n, or the live count where it can change
+        (the grid holds the same count)."""
+        return self.grid.live()
 
     def _full(self, a: np.ndarray, dtype) -> np.ndarray:
         """A live-length array padded to the fields' capacity (dynamic counts)."""
