@@ -44,12 +44,13 @@ from sink_report import print_sinking
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def scene(spacing: float, seconds: float, density: float, height: float) -> str:
+def scene(spacing: float, seconds: float, density: float, height: float,
+          submerged: float = 0.02) -> str:
     sys.path.insert(0, str(ROOT))
     from pbf_cli.farm.sweep import to_toml
 
     depth, b = 0.28, 0.2
-    bottom = depth - 0.02
+    bottom = depth - submerged
     half = [b / 2, height / 2, b / 2]
     return to_toml({
         "scene": {"name": "float_cube", "dimension": 3, "frames": int(round(seconds * 50)),
