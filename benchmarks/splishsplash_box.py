@@ -21,7 +21,9 @@ torques on it).
 Two things SPlisHSPlasH needs that pbf does not, both found by running it: fluid seeded a
 spacing off the side walls blows apart at the tank's vertical edges in the first step (4-6 m/s),
 so the block is seeded two spacings off them and the tank settles first, for --hold seconds, with
-the body held in the air; and a body put next to the fluid from one step to the next is kicked
+the body held in the air and the viscosity raised to --settle-viscosity (with water's, the waves
+that seeding starts still run at the release and move the heave's period by 13 % between a
+release after 1 and after 2 s); and a body put next to the fluid from one step to the next is kicked
 away (4.5 m/s up), so over the last 0.3 s of the hold the body is lowered smoothly (its velocity
 set with its position) to rest with its bottom one spacing over the settled top layer (half a
 spacing over the free surface, taken as the far top layer's median height + spacing / 2, measured
@@ -51,7 +53,10 @@ p.add_argument("--tank", type=float, default=0.8)
 p.add_argument("--depth", type=float, default=0.28)
 p.add_argument("--error", type=float, default=0.05, help="DFSPH's density error [%%]")
 p.add_argument("--viscosity", type=float, default=1e-6,
-               help="kinematic [m^2/s] (its example scenes' 0.01 is 10^4 times water's)")
+               help="kinematic [m^2/s] after the release (its example scenes' 0.01 is 10^4 times "
+                    "water's)")
+p.add_argument("--settle-viscosity", type=float, default=0.01,
+               help="kinematic [m^2/s] while the tank settles, before the release")
 p.add_argument("--out", required=True)
 a = p.parse_args()
 models = os.path.join(os.path.dirname(sys.executable), "data", "models")
@@ -80,7 +85,7 @@ scene = {
                    "contactTolerance": d, "contactStiffnessRigidBody": 1.0,
                    "contactStiffnessParticleRigidBody": 100.0},
     "Materials": [{"id": "Fluid", "density0": 1000, "viscosityMethod": 1, "colorMapType": 1,
-                   "Standard viscosity": {"viscosity": a.viscosity}}],
+                   "Standard viscosity": {"viscosity": a.settle_viscosity}}],
     "RigidBodies": [
         {"id": 1, "geometryFile": os.path.join(models, "UnitBox.obj"),
          "translation": [T / 2, 0.25, T / 2], "rotationAxis": [1, 0, 0], "rotationAngle": 0,
@@ -145,11 +150,16 @@ def step():
             return
         place(rb, [held[0], y, held[2]], 0.0)
         fm = sim.getFluidModel(0)
+        viscosity = fm.getViscosityBase()
+        viscosity.setValueFloat(sph.Viscosity_Standard.VISCOSITY_COEFFICIENT, a.viscosity)
+        state["viscosity_after_release"] = viscosity.getValueFloat(
+            sph.Viscosity_Standard.VISCOSITY_COEFFICIENT)
         speed = float(np.linalg.norm(fluid(fm, fm.getVelocity), axis=1).max())
         state.update(released=True, t0=t, particles=int(fm.numActiveParticles()),
                      fluid_speed_at_release=speed, tank_area=T * T)
         print(f"released at {t:.4f} s: level {state['level']:.4f} m, fluid's top speed "
-              f"{speed:.3f} m/s", flush=True)
+              f"{speed:.3f} m/s, viscosity now {state['viscosity_after_release']:g} m^2/s",
+              flush=True)
         return
     if t - state["t0"] >= a.seconds - 0.01 and "under" not in state:
         # the particles under the body's middle at the end: the layers a sinking body rests on
