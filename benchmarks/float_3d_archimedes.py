@@ -79,6 +79,22 @@ def sphere_scene(radius, spacing, seconds, density, tank, depth) -> str:
     })
 
 
+def zero_crossings(t, s, until: float) -> list[float]:
+    """The times s (a height about its mean) crosses zero up to `until`, interpolated."""
+    return [t[i] - s[i] * (t[i + 1] - t[i]) / (s[i + 1] - s[i])
+            for i in range(len(s) - 1) if t[i] <= until and s[i] * s[i + 1] < 0]
+
+
+def period_bracket(mass: float, volume: float, b: float, rho: float = 1000.0,
+                   g: float = 9.81) -> tuple[float, float]:
+    """The first-principles heave period of a B x B box, with the remedy's m_a in its mass:
+    no hydrodynamic added mass to rho B^3 / 4 (module docstring)."""
+    m_a = max(rho * volume - mass, 0.0)
+    lo = 2 * math.pi * math.sqrt((mass + m_a) / (rho * g * b * b))
+    hi = 2 * math.pi * math.sqrt((mass + m_a + rho * b ** 3 / 4) / (rho * g * b * b))
+    return lo, hi
+
+
 def sink(args) -> None:
     import numpy as np
 
@@ -161,12 +177,8 @@ def main() -> None:
           f"largest tilt {tilt[tail].max():.1f} deg (all run {tilt.max():.1f})")
     s = y - y[tail].mean()
     early = t <= 1.5
-    zc = [t[i] - s[i] * (t[i + 1] - t[i]) / (s[i + 1] - s[i])
-          for i in range(len(s) - 1) if early[i] and s[i] * s[i + 1] < 0]
-    area = b * b
-    m_a = max(rho * volume - mass, 0.0)
-    lo = 2 * math.pi * math.sqrt((mass + m_a) / (rho * g * area))
-    hi = 2 * math.pi * math.sqrt((mass + m_a + rho * b ** 3 / 4) / (rho * g * area))
+    zc = zero_crossings(t, s, 1.5)
+    lo, hi = period_bracket(mass, volume, b)
     if len(zc) >= 3:
         period = 2 * float(np.mean(np.diff(zc)))
         print(f"heave period {period:.3f} s from {len(zc)} zero crossings "

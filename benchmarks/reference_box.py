@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 import tempfile
@@ -38,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from float_3d_archimedes import scene, sphere_scene
+from float_3d_archimedes import period_bracket, scene, sphere_scene, zero_crossings
 
 ROOT = Path(__file__).resolve().parent.parent
 B, AREA = 0.2, 0.8 * 0.8
@@ -49,9 +48,7 @@ def heave(t, y, tilt, level0, height, seconds):
     f = (level0 - (y - height / 2)) / (height * (1 - B * B / AREA))
     tail = t > seconds - 1.0
     s = y - y[tail].mean()
-    early = t <= 2.0
-    zc = [t[i] - s[i] * (t[i + 1] - t[i]) / (s[i + 1] - s[i])
-          for i in range(len(s) - 1) if early[i] and s[i] * s[i + 1] < 0]
+    zc = zero_crossings(t, s, 2.0)
     extremes = []
     edges = [0.0, *zc]
     for a, b in zip(edges, edges[1:] + [min(2.0, seconds)]):
@@ -129,10 +126,7 @@ def main() -> None:
     theirs = heave(t[keep], np.interp(t[keep], rt, ry), np.interp(t[keep], rt, rtilt),
                    ref["level"], height, seconds)
 
-    mass = density * B * B * height
-    m_a = max(1000.0 * B * B * height - mass, 0.0)
-    lo = 2 * math.pi * math.sqrt((mass + m_a) / (1000.0 * 9.81 * B * B))
-    hi = 2 * math.pi * math.sqrt((mass + m_a + 1000.0 * B ** 3 / 4) / (1000.0 * 9.81 * B * B))
+    lo, hi = period_bracket(density * B * B * height, B * B * height, B)
     print(f"box 0.2 x {height} x 0.2 m of {density:g} kg/m^3 released at rest touching the "
           f"surface, spacing {spacing} m, {seconds} s; first principles {lo:.3f}-{hi:.3f} s")
     print(f"pbf: {m['particles']} particles, {sum(e['wall_seconds'] for e in frames):.0f} s wall; "

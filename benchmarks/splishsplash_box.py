@@ -156,7 +156,7 @@ def step():
             sph.Viscosity_Standard.VISCOSITY_COEFFICIENT)
         speed = float(np.linalg.norm(fluid(fm, fm.getVelocity), axis=1).max())
         state.update(released=True, t0=t, particles=int(fm.numActiveParticles()),
-                     fluid_speed_at_release=speed, tank_area=T * T)
+                     fluid_speed_at_release=speed)
         print(f"released at {t:.4f} s: level {state['level']:.4f} m, fluid's top speed "
               f"{speed:.3f} m/s, viscosity now {state['viscosity_after_release']:g} m^2/s",
               flush=True)
